@@ -1,0 +1,135 @@
+"""Constants of the shape-program world: grid, vocabulary, tolerances.
+
+Every other module takes these from here, so that grid size, statement IDs and
+axis conventions live in exactly one place.
+
+Axis convention (the reference's): a voxel grid is indexed ``[a0, a1, a2]``;
+**a0 is up** (a higher index is higher), chair backs sit toward +a1.  Program
+coordinates are integer offsets from the grid centre: voxel index = 16 + value
+on the reference 32^3 grid.
+"""
+from __future__ import annotations
+
+GRID_SIZE: int = 32
+"""Side of the reference voxel grid."""
+
+CENTER: int = GRID_SIZE // 2
+"""Program coordinates are offsets from this voxel index."""
+
+MAX_ROWS: int = 20
+"""Rows of the reference flat label form (N, 20, 8)."""
+
+NUM_BLOCKS: int = 10
+NUM_STEPS: int = 3
+ROW_WIDTH: int = 8
+"""A statement row: ID + up to 7 arguments."""
+
+MAX_ARGS: int = ROW_WIDTH - 1
+VOCAB_SIZE: int = 22
+
+# Statement IDs of the published encoding.
+ID_VACANT = 0
+ID_LEG_CUBOID = 1
+ID_TOP_RECTANGLE = 2
+ID_TOP_SQUARE = 3
+ID_TOP_CIRCLE = 4
+ID_LAYER_RECTANGLE = 5
+ID_SUPPORT_CYLINDER = 6
+ID_SUPPORT_CUBOID = 7
+ID_BASE_CIRCLE = 8
+ID_BASE_SQUARE = 9
+ID_BASE_LINE = 10  # the 2-voxel-wide cross arm
+ID_SIDEBOARD = 11
+ID_HORIZONTAL_BAR = 12
+ID_VERTICAL_BOARD = 13
+ID_LOCKER = 14
+ID_BACK = 15  # tilted cuboid
+ID_CHAIR_BEAM = 16
+ID_LINE = 17  # a segment between two voxel centres
+ID_BACK_SUPPORT = 18
+ID_TRANSLATE = 19
+ID_ROTATE = 20
+ID_END = 21
+
+ARG_COUNTS: tuple[int, ...] = (0, 6, 6, 5, 5, 6, 5, 5, 5, 5, 6, 6, 6, 6, 6, 7, 6, 7, 6, 4, 2, 0)
+"""Number of arguments of each statement ID (index = ID)."""
+
+SEMANTICS: tuple[str, ...] = (
+    "Leg", "Top", "Layer", "Support", "Base", "Sideboard", "HorizontalBar",
+    "VerticalBoard", "Locker", "Back", "BackSupport", "ChairBeam",
+)
+SHAPES: tuple[str, ...] = ("Cuboid", "Cylinder", "Circle", "Square", "Rectangle", "Line")
+
+DRAW_IDS: dict[tuple[str, str], int] = {
+    ("Leg", "Cuboid"): ID_LEG_CUBOID,
+    ("Top", "Rectangle"): ID_TOP_RECTANGLE,
+    ("Top", "Square"): ID_TOP_SQUARE,
+    ("Top", "Circle"): ID_TOP_CIRCLE,
+    ("Layer", "Rectangle"): ID_LAYER_RECTANGLE,
+    ("Support", "Cylinder"): ID_SUPPORT_CYLINDER,
+    ("Support", "Cuboid"): ID_SUPPORT_CUBOID,
+    ("Base", "Circle"): ID_BASE_CIRCLE,
+    ("Base", "Square"): ID_BASE_SQUARE,
+    ("Base", "Line"): ID_BASE_LINE,
+    ("Sideboard", "Cuboid"): ID_SIDEBOARD,
+    ("HorizontalBar", "Cuboid"): ID_HORIZONTAL_BAR,
+    ("VerticalBoard", "Cuboid"): ID_VERTICAL_BOARD,
+    ("Locker", "Cuboid"): ID_LOCKER,
+    ("Back", "Cuboid"): ID_BACK,
+    ("ChairBeam", "Cuboid"): ID_CHAIR_BEAM,
+    ("Leg", "Line"): ID_LINE,
+    ("BackSupport", "Cuboid"): ID_BACK_SUPPORT,
+}
+"""(semantics, shape) -> statement ID.  ``Leg Line`` is the free segment (ID 17)."""
+
+DRAW_NAMES: dict[int, tuple[str, str]] = {v: k for k, v in DRAW_IDS.items()}
+
+# Statement families, by how the executor draws them.
+CORNER_CUBOIDS = frozenset({ID_LEG_CUBOID, ID_HORIZONTAL_BAR, ID_VERTICAL_BOARD, ID_LOCKER,
+                            ID_CHAIR_BEAM, ID_BACK_SUPPORT})
+CENTRED_RECTANGLES = frozenset({ID_TOP_RECTANGLE, ID_LAYER_RECTANGLE})
+CENTRED_SQUARES = frozenset({ID_TOP_SQUARE, ID_SUPPORT_CUBOID, ID_BASE_SQUARE})
+DISCS = frozenset({ID_TOP_CIRCLE, ID_SUPPORT_CYLINDER, ID_BASE_CIRCLE})
+ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})
+"""The only bodies a Rotation loop may hold."""
+
+DISC_RADIUS_SCALE: float = 1.01
+"""A disc holds the voxels whose centre lies within 1.01 r of its centre."""
+
+GEOMETRY_EPS: float = 1e-9
+"""Slack of the segment test on scaled grids (on 32^3 every quantity is an exact integer)."""
+
+MAX_FOR_TIMES: int = 32
+"""Largest loop count accepted (and the clamp applied to predicted counts)."""
+
+ARG_LIMIT: int = 4 * GRID_SIZE
+"""|argument| above this is 'far outside the grid' and rejected by validation."""
+
+# Real-shape frame (the reference's ShapeNet voxelisation).
+FRAME_LONGEST_SIDE: int = 24
+FRAME_MARGIN: int = 4
+
+# Metrics.
+IOU_THRESHOLD: float = 0.5
+SURFACE_POINTS: int = 1024
+MARCHING_CUBES_LEVEL: float = 0.5
+
+# ---------------------------------------------------------------------------
+# Voxel I/O and shape metrics (img2prog.io.voxels, img2prog.metrics.shape).
+# ---------------------------------------------------------------------------
+PIX3D_VOXEL_SIZE: int = 128
+"""Side of a Pix3D ``voxel.mat`` grid (variable ``voxel``)."""
+
+PIX3D_VOXEL_KEY: str = "voxel"
+"""Variable name of the grid inside a Pix3D ``voxel.mat``."""
+
+NPZ_VOXEL_KEY: str = "voxels"
+"""Default array name inside our ``.npz`` voxel files."""
+
+STABILITY_TOLERANCE: float = 1e-6
+"""Slack (voxel units) of the point-in-contact-hull test; a centre of mass on the
+hull boundary, or within this distance of a degenerate (segment/point) contact set,
+counts as stable."""
+
+DEFAULT_CONNECTIVITY: int = 6
+"""Neighbourhood of :func:`img2prog.metrics.is_connected`: 6 = face-adjacent voxels only."""
