@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from img2prog.io.atomic import atomic_write_bytes
 from img2prog.core.check import check_shape
 from img2prog.core.constants import (
     CENTER,
@@ -308,15 +309,7 @@ def export_mesh(mesh, path: str | os.PathLike[str]) -> Path:
     data = plain.export(file_type=MESH_FORMATS[ext])
     if isinstance(data, str):
         data = data.encode("utf-8")
-    _atomic_write(target, data)
+    atomic_write_bytes(target, data)
     return target
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Atomic write via img2prog.io.atomic, with OS failures reported as InputError."""
-    from img2prog.io.atomic import atomic_write_bytes  # checks the folder (InputError)
-
-    try:
-        atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc}") from exc

@@ -361,8 +361,8 @@ def execute(programs, *, size: int = C.GRID_SIZE, device: Device | None = None) 
         programs = torch.from_numpy(programs)
     if isinstance(programs, torch.Tensor):
         t = programs.to(device) if device is not None else programs
-        if t.dim() == 3:
-            t = t.unsqueeze(0)
+        if t.dim() == 3 and tuple(t.shape[1:]) == (C.NUM_STEPS, C.ROW_WIDTH):
+            t = t.unsqueeze(0)  # one program
         return draw_primitives(unroll_blocks(t), size=size)
     if isinstance(programs, tuple) and (not programs or isinstance(programs[0], (Draw, For))):
         programs = [programs]

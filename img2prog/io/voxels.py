@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,7 @@ from img2prog.core.constants import (
     NPZ_VOXEL_KEY,
     PIX3D_VOXEL_KEY,
 )
+from img2prog.io.atomic import atomic_path
 from img2prog.core.errors import Img2ProgError, InputError, ShapeError
 
 __all__ = [
@@ -92,21 +92,10 @@ def _file_grid(arr: Any, path: Path) -> np.ndarray:
 
 
 def _atomic_write(path: Path, write) -> None:
-    """Call ``write(fileobj)`` on a temp file beside ``path``, then rename it into place.
-
-    The rename is atomic on one file system, so readers never see a half-written file.
-    """
+    """Call ``write(fileobj)`` on a temp file beside ``path``, then rename it into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f)
 
 
 # --------------------------------------------------------------------------- binvox

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from img2prog.io.atomic import atomic_write_bytes
 from img2prog.core.check import check_shape
 from img2prog.core.errors import Img2ProgError, InputError, ShapeError
 
@@ -400,16 +401,6 @@ def render_grid(
     return out
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Atomic write via img2prog.io.atomic, with OS failures reported as InputError."""
-    from img2prog.io.atomic import atomic_write_bytes  # checks the folder (InputError)
-
-    try:
-        atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc}") from exc
-
-
 def save_png(path: str | os.PathLike[str], image: Any) -> Path:
     """Save an RGB picture as PNG, atomically (no half-written file on failure).
 
@@ -436,5 +427,5 @@ def save_png(path: str | os.PathLike[str], image: Any) -> Path:
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise InputError(f"{target}: PNG encoding failed")
-    _atomic_write(target, buf.tobytes())
+    atomic_write_bytes(target, buf.tobytes())
     return target

@@ -1,0 +1,229 @@
+"""The batched executor against a slow, obviously-correct voxelizer kept here."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+
+from img2prog.core import constants as C
+from img2prog.core.errors import ProgramError, ShapeError
+from img2prog.dsl import Draw, For, from_labels, parse_program, to_blocks, to_labels
+from img2prog.dsl.encoding import statement_row
+from img2prog.executor import draw_primitives, execute, unroll, unroll_blocks
+from img2prog.testing import programs, random_draw, random_program
+
+N = 32
+
+
+def naive_row(grid: np.ndarray, row) -> None:
+    """Draw one row on a 32^3 grid exactly as the reference sheet words it."""
+    sid, a = int(row[0]), [int(v) for v in row[1:]]
+
+    def sl(lo, hi):  # slice bounds clamped to [0, 32]
+        return slice(min(max(lo, 0), N), min(max(hi, 0), N))
+
+    c = 16
+    if sid in C.CORNER_CUBOIDS:
+        h, s1, s2, t, r1, r2 = a[:6]
+        grid[sl(c + h, c + h + t), sl(c + s1, c + s1 + r1), sl(c + s2, c + s2 + r2)] = 1
+    elif sid in C.CENTRED_RECTANGLES or sid in C.CENTRED_SQUARES:
+        h, c1, c2, t, r1 = a[:5]
+        r2 = a[5] if sid in C.CENTRED_RECTANGLES else r1
+        grid[sl(c + h, c + h + t), sl(c + c1 - r1, c + c1 + r1), sl(c + c2 - r2, c + c2 + r2)] = 1
+    elif sid in C.DISCS:
+        h, c1, c2, t, r = a[:5]
+        for i in range(N):
+            for j in range(N):
+                if (i + 0.5 - (c + c1)) ** 2 + (j + 0.5 - (c + c2)) ** 2 <= (1.01 * r) ** 2:
+                    grid[sl(c + h, c + h + t), i, j] = 1
+    elif sid == C.ID_BASE_LINE:
+        h, c1, c2, t, r, k = a[:6]
+        c1, c2 = c + c1, c + c2
+        box = {0: (c1 - 1, c1 + 1, c2 - r, c2), 1: (c1, c1 + r, c2 - 1, c2 + 1),
+               2: (c1 - 1, c1 + 1, c2, c2 + r), 3: (c1 - r, c1, c2 - 1, c2 + 1)}[k % 4]
+        grid[sl(c + h, c + h + t), sl(box[0], box[1]), sl(box[2], box[3])] = 1
+    elif sid == C.ID_SIDEBOARD:
+        h, s1, s2, t, r1, r2 = a[:6]
+        grid[sl(c + h, c + h + t), sl(c + s1 - r1, c + s1 + r1), sl(c + s2, c + s2 + r2)] = 1
+    elif sid == C.ID_BACK:
+        h, s1, s2, t, r1, r2, g = a
+        for k in range(max(t, 0)):
+            layer = c + h + k
+            if 0 <= layer < N:
+                start = c + s1 + int(np.rint(g * k / t))
+                grid[layer, sl(start, start + r1), sl(c + s2, c + s2 + r2)] = 1
+    elif sid == C.ID_LINE:
+        p1 = np.array(a[0:3]) + c
+        p2 = np.array(a[3:6]) + c
+        r = abs(a[6])
+        d = p2 - p1
+        dd = int(d @ d)
+        for i in range(N):
+            for j in range(N):
+                for k in range(N):
+                    q = np.array([i, j, k]) - p1
+                    if dd == 0:
+                        on = q @ q <= r * r
+                    else:
+                        cr = np.cross(q, d)
+                        on = cr @ cr <= r * r * dd and 0 <= q @ d <= dd
+                    if on:
+                        grid[i, j, k] = 1
+    else:
+        assert sid == 0
+
+
+def naive_unroll(body):
+    """Loops unrolled by the words of the reference sheet."""
+    out = []
+    for s in body:
+        if isinstance(s, Draw):
+            out.append(statement_row(s))
+            continue
+        inner = naive_unroll(s.body)
+        for k in range(s.times):
+            for r in inner:
+                r = list(r)
+                if s.kind == "Translation":
+                    for a in range(3):
+                        r[1 + a] += k * s.u[a]
+                elif r[0] == C.ID_BASE_LINE:
+                    r[6] += k * s.k
+                else:
+                    ang = math.radians(k * 360 / min(max(s.times, 3), 6))
+                    dy, dz = r[5] - r[2], r[6] - r[3]
+                    r[5] = r[2] + int(np.rint(dy * math.cos(ang) - dz * math.sin(ang)))
+                    r[6] = r[3] + int(np.rint(dy * math.sin(ang) + dz * math.cos(ang)))
+                out.append(r)
+    return out
+
+
+def naive_execute(program) -> np.ndarray:
+    grid = np.zeros((N, N, N), dtype=bool)
+    for row in naive_unroll(program):
+        naive_row(grid, row)
+    return grid
+
+
+def test_each_statement_matches_naive():
+    rng = np.random.default_rng(0)
+    rows = []
+    for sid in sorted(C.DRAW_NAMES):
+        for _ in range(12 if sid != C.ID_LINE else 4):
+            d = random_draw(rng, span=14)
+            while d.statement_id != sid:
+                d = random_draw(rng, span=14)
+            rows.append(statement_row(d))
+    got = draw_primitives(torch.tensor(rows)[:, None, :]).numpy()
+    for row, g in zip(rows, got):
+        want = np.zeros((N, N, N), dtype=bool)
+        naive_row(want, row)
+        assert np.array_equal(g, want), row
+
+
+def test_clipping_outside_the_grid():
+    p = parse_program("Draw(Leg, Cuboid, P=(-20, 10, 14), G=(8, 10, 10))\n"
+                      "Draw(Top, Circle, P=(40, 0, 0), G=(2, 5))")
+    v = execute(p)[0]
+    assert int(v.sum()) == 4 * 6 * 2 and bool(v[:4, 26:, 30:].all())
+
+
+@settings(max_examples=25, deadline=None)
+@given(programs(max_statements=4))
+def test_programs_match_naive_executor(p):
+    if any(r[0] == C.ID_LINE for r in naive_unroll(p)):
+        return  # the triple-loop segment is slow; segments are covered below
+    assert np.array_equal(execute(p)[0].numpy(), naive_execute(p))
+
+
+def test_rotated_segments_match_naive():
+    p = parse_program("For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-15, 9, 0, 1))\nEndFor\n"
+                      "For(2, Rotation, k=1)\n  Draw(Leg, Line, P=(-4, 1, 2), G=(3, -7, 5, 2))\nEndFor")
+    assert np.array_equal(execute(p)[0].numpy(), naive_execute(p))
+
+
+def test_for_equals_its_unrolled_draws():
+    loop = parse_program("For(3, Translation, u=(0, 4, -2))\n"
+                         "  For(2, Translation, u=(5, 0, 0))\n"
+                         "    Draw(Leg, Cuboid, P=(-16, -9, 0), G=(3, 2, 2))\n"
+                         "  EndFor\nEndFor\n"
+                         "For(4, Rotation, k=1)\n  Draw(Base, Line, P=(-16, 0, 0), G=(1, 8, 0))\nEndFor")
+    unrolled = tuple(Draw("Leg", "Cuboid", (-16 + 5 * j, -9 + 4 * i, -2 * i), (3, 2, 2))
+                     for i in range(3) for j in range(2))
+    unrolled += tuple(Draw("Base", "Line", (-16, 0, 0), (1, 8, k)) for k in range(4))
+    assert torch.equal(execute(loop), execute(unrolled))
+    assert unroll(loop).tolist() == [statement_row(d) for d in unrolled]
+
+
+@settings(max_examples=200, deadline=None)
+@given(programs())
+def test_python_unroll_matches_the_sheet(p):
+    assert unroll(p).tolist() == naive_unroll(p)
+
+
+def test_blocks_path_equals_program_path():
+    rng = np.random.default_rng(1)
+    progs = [random_program(rng, blocks_only=True) for _ in range(200)]
+    blocks = torch.from_numpy(np.stack([to_blocks(p) for p in progs]))
+    assert torch.equal(execute(blocks), execute(progs))
+    # flat labels decode to the same shapes
+    labels = [from_labels(to_labels(p, rows=64)) for p in progs]
+    assert torch.equal(execute(labels), execute(progs))
+
+
+def test_invalid_blocks_draw_nothing():
+    b = np.zeros((2, 10, 3, 8), dtype=np.int64)
+    b[0, 0, 0] = [C.ID_TRANSLATE, 2, 0, 0, 4, 0, 0, 0]  # a loop without a body
+    b[1, 0] = [[C.ID_ROTATE, 4, 1, 0, 0, 0, 0, 0], [C.ID_TOP_SQUARE, 0, 0, 0, 1, 3, 0, 0], [0] * 8]
+    assert int(execute(torch.from_numpy(b)).sum()) == 0
+
+
+def test_float_arguments_are_rounded():
+    rows = torch.tensor([[[3, 0.4, 0.2, -0.3, 1.6, 2.2, 0, 0]]])
+    assert torch.equal(draw_primitives(rows), draw_primitives(rows.round().long()))
+
+
+@pytest.mark.parametrize("batch", [1, 2, 5])
+def test_shapes_over_batch_sizes(batch, device):
+    progs = [random_program(np.random.default_rng(i), blocks_only=True) for i in range(batch)]
+    blocks = torch.from_numpy(np.stack([to_blocks(p) for p in progs])).to(device)
+    out = execute(blocks)
+    assert out.shape == (batch, N, N, N) and out.dtype == torch.bool and out.device.type == device.type
+    assert unroll_blocks(blocks).shape[0] == batch
+
+
+@pytest.mark.parametrize("size", [16, 64])
+def test_other_grid_sizes_scale_coordinates(size):
+    p = parse_program("Draw(Leg, Cuboid, P=(-16, -8, 0), G=(12, 4, 6))\n"
+                      "Draw(Back, Cuboid, P=(-2, 6, -8), G=(12, 2, 16, 4))\n"
+                      "Draw(Top, Rectangle, P=(4, 0, 2), G=(2, 10, 8))")
+    a = execute(p)[0]
+    b = execute(p, size=size)[0]
+    if size == 64:  # integer bounds: each voxel becomes a 2x2x2 block
+        up = a.repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)
+        assert torch.equal(b, up)
+    else:
+        assert int(b.sum()) * 8 == int(a.sum())
+
+
+def test_known_volumes():
+    assert int(execute(parse_program("Draw(Top, Rectangle, P=(0, 0, 0), G=(2, 3, 4))")).sum()) == 2 * 6 * 8
+    # disc of r = 2: the 12 voxel centres within 2.02 of a grid corner
+    assert int(execute(parse_program("Draw(Base, Circle, P=(0, 0, 0), G=(1, 2))")).sum()) == 12
+    assert int(execute(()).sum()) == 0
+
+
+def test_bad_inputs():
+    with pytest.raises(ShapeError, match=r"blocks: expected shape \(B, K, 3, 8\), got \(2, 10, 8\)"):
+        execute(torch.zeros(2, 10, 8))
+    with pytest.raises(ShapeError, match="expected finite values"):
+        execute(torch.full((1, 10, 3, 8), float("nan")))
+    with pytest.raises(ShapeError, match="loops unrolled"):
+        draw_primitives(torch.tensor([[[19, 2, 0, 0, 0, 0, 0, 0]]]))
+    with pytest.raises(ShapeError, match="size: expected a positive int"):
+        draw_primitives(torch.zeros(1, 1, 8, dtype=torch.long), size=0)
+    with pytest.raises(ProgramError, match="expected programs or a blocks tensor"):
+        execute("Draw(Top)")
+    with pytest.raises(ProgramError, match="statement 1"):
+        execute((For(0, "Translation", (Draw("Top", "Square", (0, 0, 0), (1, 1)),)),))
