@@ -93,7 +93,6 @@ def _file_grid(arr: Any, path: Path) -> np.ndarray:
 
 def _atomic_write(path: Path, write) -> None:
     """Call ``write(fileobj)`` on a temp file beside ``path``, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         write(f)
 

@@ -113,5 +113,6 @@ def test_export_errors(tmp_path):
     mesh = primitives_to_mesh(_rows([ID_LEG_CUBOID, 0, 0, 0, 4, 5, 6]))
     with pytest.raises(InputError, match=r"\.obj"):
         export_mesh(mesh, tmp_path / "part.xyz")
-    with pytest.raises(InputError, match="does not exist"):
-        export_mesh(mesh, tmp_path / "missing" / "part.obj")
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(InputError, match="cannot create folder"):
+        export_mesh(mesh, tmp_path / "file" / "part.obj")

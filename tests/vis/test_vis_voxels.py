@@ -133,8 +133,9 @@ def test_save_png_round_trip(tmp_path):
 
 
 def test_save_png_missing_folder(tmp_path):
-    missing = tmp_path / "nope" / "pic.png"
+    save_png(tmp_path / "new" / "pic.png", np.zeros((4, 4, 3), np.uint8))  # folders are made
+    (tmp_path / "nope").write_text("a file, not a folder")
     with pytest.raises(InputError, match="nope"):
-        save_png(missing, np.zeros((4, 4, 3), np.uint8))
+        save_png(tmp_path / "nope" / "pic.png", np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(ShapeError):
         save_png(tmp_path / "x.png", np.zeros((4, 4, 3), np.float32))

@@ -1,0 +1,213 @@
+"""The ``img2prog`` command.  One thin argparse front; the work is in the library.
+
+Every user error (an :class:`~img2prog.core.errors.Img2ProgError`, a bad option)
+prints one line ``img2prog: error: ...`` on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from img2prog.core.errors import Img2ProgError, InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, as for every other bad input
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _device(name: str | None):
+    import torch
+
+    if name is None:
+        return torch.device("cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise InputError(f"unknown device {name!r}: expected cpu, cuda or cuda:N") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device {name!r} asked for, but CUDA is not available here")
+    return dev
+
+
+def _out_folder(path: Path) -> Path:
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{path}: cannot create folder ({e.strerror})") from None
+    return path
+
+
+# ---------------------------------------------------------------- commands
+def cmd_execute(a) -> int:
+    import numpy as np
+
+    from img2prog.executor.symbolic import execute
+    from img2prog.io.programs import load_programs
+    from img2prog.io.voxels import save_voxels
+
+    items = load_programs(a.program)
+    progs = [p for p, _ in items]
+    vox = execute(progs, size=a.size, device=_device(a.device)).cpu().numpy()
+    save_voxels(a.out, vox[0] if len(progs) == 1 else vox)
+    if a.png:
+        from img2prog.vis.voxels import render_grid, render_voxels, save_png
+
+        pics = [render_voxels(v) for v in vox[:16]]
+        save_png(a.png, pics[0] if len(pics) == 1 else render_grid(pics))
+    if a.mesh:
+        from img2prog.executor.mesh import export_mesh, primitives_to_mesh
+        from img2prog.executor.symbolic import unroll
+
+        if len(progs) != 1:
+            raise InputError(f"--mesh takes one program, {a.program} holds {len(progs)}")
+        export_mesh(primitives_to_mesh(unroll(progs[0]), grid_size=a.size, union=a.union), a.mesh)
+    print(f"executed {len(progs)} program(s) -> {a.out} ({int(np.count_nonzero(vox))} voxels on)")
+    return 0
+
+
+def cmd_convert(a) -> int:
+    from img2prog.io.programs import load_programs, save_programs
+
+    items = load_programs(a.input)
+    save_programs(a.output, items, form=a.form)
+    print(f"converted {len(items)} program(s): {a.input} -> {a.output}")
+    return 0
+
+
+def cmd_show(a) -> int:
+    from img2prog.io.voxels import load_voxels
+    from img2prog.vis.voxels import render_grid, render_voxels, save_png
+
+    grids, titles = [], []
+    for p in a.voxels:
+        v = load_voxels(p)
+        if v.ndim == 4:  # a stack, as `execute` writes for several programs
+            grids += list(v)
+            titles += [f"{Path(p).stem}[{i}]" for i in range(len(v))]
+        else:
+            grids.append(v)
+            titles.append(Path(p).stem)
+    pics = [render_voxels(g, size=a.size) for g in grids]
+    save_png(a.png, pics[0] if len(pics) == 1 and not a.titles else render_grid(pics, titles=titles, cols=a.cols))
+    print(f"wrote {a.png} ({len(pics)} shape(s))")
+    return 0
+
+
+def cmd_metrics(a) -> int:
+    from img2prog.io.voxels import load_shape
+    from img2prog.metrics.shape import shape_metrics
+
+    ref, pred = load_shape(a.reference), load_shape(a.prediction)
+    print(json.dumps(shape_metrics(ref, pred), indent=None))
+    return 0
+
+
+def cmd_sample(a) -> int:
+    from img2prog.data.shards import SampleSetConfig, write_sample_set
+
+    cfg = SampleSetConfig(a.category, a.seed, a.count, a.shard_size, a.size)
+    index = write_sample_set(a.out, cfg, progress=not a.quiet, device=_device(a.device))
+    print(f"{a.out}: {cfg.count} {cfg.category} samples in {index['shards']} shard(s), seed {cfg.seed}")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from img2prog.demo import run_demo
+
+    out = run_demo(_out_folder(Path(a.out)), seed=a.seed, progress=not a.quiet)
+    print(f"demo written to {out}/ (open {out / 'demo.png'})")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from img2prog.bench import bench_executor
+
+    if a.what == "executor":
+        print(json.dumps(bench_executor(count=a.count, batch_sizes=a.batch, size=a.size,
+                                        seconds=a.seconds, device=_device(a.device), seed=a.seed), indent=1))
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="img2prog", description="Photos and voxel shapes of furniture to 3D shape programs.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    e = sub.add_parser("execute", help="execute a program file to voxels (and a picture, a mesh)")
+    e.add_argument("program", help=".prog, .jsonl or reference label .npy")
+    e.add_argument("--out", required=True, help="voxels .npz (key `voxels`), .npy or .binvox")
+    e.add_argument("--png", help="picture of the shape(s)")
+    e.add_argument("--mesh", help="mesh of the parts: .obj, .glb, .ply or .stl")
+    e.add_argument("--union", action="store_true", help="boolean-union the part meshes (manifold3d)")
+    e.add_argument("--size", type=int, default=32, help="grid side N (default 32)")
+    e.add_argument("--device", help="cpu (default), cuda, cuda:N")
+    e.set_defaults(run=cmd_execute)
+
+    c = sub.add_parser("convert", help="convert programs between .prog, .jsonl and reference label .npy")
+    c.add_argument("input")
+    c.add_argument("output")
+    c.add_argument("--form", choices=["labels", "blocks"], default="labels",
+                   help=".npy output: flat labels (N, 20, 8) or blocks (N, 10, 3, 8)")
+    c.set_defaults(run=cmd_convert)
+
+    s = sub.add_parser("show", help="picture of one or several voxel grids, side by side")
+    s.add_argument("voxels", nargs="+", help=".npz/.npy/.binvox/.mat files")
+    s.add_argument("--png", required=True)
+    s.add_argument("--size", type=int, default=384, help="pixels per shape")
+    s.add_argument("--cols", type=int, help="shapes per row")
+    s.add_argument("--titles", action="store_true", help="title a single shape too")
+    s.set_defaults(run=cmd_show)
+
+    m = sub.add_parser("metrics", help="IoU, CD, EMD, stability, connectivity of B against A, as JSON")
+    m.add_argument("reference")
+    m.add_argument("prediction")
+    m.set_defaults(run=cmd_metrics)
+
+    sa = sub.add_parser("sample", help="sample template programs and their voxels into shards (resumable)")
+    sa.add_argument("--category", required=True)
+    sa.add_argument("--count", type=int, required=True)
+    sa.add_argument("--seed", type=int, default=0)
+    sa.add_argument("--out", required=True, type=Path)
+    sa.add_argument("--shard-size", type=int, default=1000)
+    sa.add_argument("--size", type=int, default=32)
+    sa.add_argument("--device")
+    sa.add_argument("--quiet", action="store_true", help="no progress bar")
+    sa.set_defaults(run=cmd_sample)
+
+    d = sub.add_parser("demo", help="one program per category: text, voxels, mesh and a picture")
+    d.add_argument("--out", default="img2prog-demo")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(run=cmd_demo)
+
+    b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
+    b.add_argument("what", choices=["executor"])
+    b.add_argument("--count", type=int, default=1024, help="template programs")
+    b.add_argument("--batch", type=int, nargs="+", default=[1, 256])
+    b.add_argument("--size", type=int, default=32)
+    b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--device")
+    b.set_defaults(run=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except Img2ProgError as e:
+        print(f"img2prog {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"img2prog {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""The img2prog command: every subcommand, and bad input -> one line, exit code 2."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from img2prog.cli.main import main
+from img2prog.dsl import parse_program, to_labels
+from img2prog.io.voxels import load_voxels
+
+TABLE = """\
+Draw(Top, Rectangle, P=(7, 0, 0), G=(2, 10, 12))
+For(2, Translation, u=(0, 0, 20))
+  For(2, Translation, u=(0, 16, 0))
+    Draw(Leg, Cuboid, P=(-16, -9, -11), G=(23, 2, 2))
+  EndFor
+EndFor
+"""
+
+
+@pytest.fixture
+def prog(tmp_path):
+    p = tmp_path / "table.prog"
+    p.write_text(TABLE)
+    return p
+
+
+def run_cli(*args):
+    """Run the installed command in a fresh process (exit code, stdout, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "img2prog.cli.main", *map(str, args)],
+                       capture_output=True, text=True, timeout=120)
+    return r.returncode, r.stdout, r.stderr
+
+
+def test_execute_writes_voxels_picture_mesh(prog, tmp_path, capsys):
+    out, png, mesh = tmp_path / "t.npz", tmp_path / "t.png", tmp_path / "t.obj"
+    assert main(["execute", str(prog), "--out", str(out), "--png", str(png), "--mesh", str(mesh)]) == 0
+    v = load_voxels(out)
+    assert v.shape == (32, 32, 32) and v[-9:-7].any()
+    assert png.stat().st_size > 1000 and mesh.stat().st_size > 1000
+    assert "1 program(s)" in capsys.readouterr().out
+
+
+def test_convert_round_trip(prog, tmp_path):
+    for ext in ("jsonl", "npy"):
+        assert main(["convert", str(prog), str(tmp_path / f"t.{ext}")]) == 0
+        assert main(["convert", str(tmp_path / f"t.{ext}"), str(tmp_path / f"back_{ext}.prog")]) == 0
+        assert (tmp_path / f"back_{ext}.prog").read_text() == TABLE
+    assert np.array_equal(np.load(tmp_path / "t.npy")[0], to_labels(parse_program(TABLE)))
+    assert main(["convert", str(prog), str(tmp_path / "b.npy"), "--form", "blocks"]) == 0
+    assert np.load(tmp_path / "b.npy").shape == (1, 10, 3, 8)
+
+
+def test_show_and_metrics(prog, tmp_path, capsys):
+    a = tmp_path / "a.npz"
+    main(["execute", str(prog), "--out", str(a)])
+    b = tmp_path / "b.npy"
+    v = load_voxels(a).copy()
+    v[20:, :, :16] = False
+    np.save(b, v)
+    assert main(["show", str(a), str(b), "--png", str(tmp_path / "s.png")]) == 0
+    capsys.readouterr()
+    assert main(["metrics", str(a), str(a)]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["iou"] == 1.0 and m["chamfer"] == 0.0 and m["stable"] and m["connected"]
+    assert set(m) == {"iou", "chamfer", "emd", "stable", "connected"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["execute", "{bad}", "--out", "{tmp}/o.npz"], "bad.prog:2:22: expected an integer, got 'x'"),
+    (["execute", "{tmp}/missing.prog", "--out", "{tmp}/o.npz"], "missing.prog: no such file"),
+    (["execute", "{good}", "--out", "{good}/o.npz"], "cannot create folder"),
+    (["execute", "{good}", "--out", "{tmp}/o.xyz"], "o.xyz"),
+    (["convert", "{good}", "{tmp}/o.txt"], "unknown program format '.txt'"),
+    (["execute", "{good}", "--out", "{tmp}/o.npz", "--device", "cuda:7"], "device 'cuda:7'"),
+    (["show", "{good}", "--png", "{tmp}/s.png"], "good.prog"),
+    (["sample", "--category", "sofa-bed", "--count", "2", "--out", "{tmp}/s"], "unknown category 'sofa-bed'"),
+    (["execute"], "the following arguments are required"),
+])
+def test_bad_input_one_line_exit_2(tmp_path, args, message):
+    (tmp_path / "bad.prog").write_text("Draw(Top, Square, P=(7, 0, 0), G=(2, 11))\nDraw(Top, Square, P=(x, 0, 0), G=(2, 11))\n")
+    (tmp_path / "good.prog").write_text(TABLE)
+    fill = {"bad": tmp_path / "bad.prog", "good": tmp_path / "good.prog", "tmp": tmp_path}
+    code, out, err = run_cli(*[a.format(**fill) for a in args])
+    if "--device" in args:
+        import torch
+        if torch.cuda.device_count() > 7:
+            pytest.skip("this machine has a cuda:7")
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert message in err, err
+
+
+def test_nothing_written_on_failure(tmp_path):
+    out = tmp_path / "o.npz"
+    out.write_bytes(b"precious")
+    (tmp_path / "bad.prog").write_text("Draw(Top)\n")
+    assert run_cli("execute", tmp_path / "bad.prog", "--out", out)[0] == 2
+    assert out.read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.prog", "o.npz"]
