@@ -133,6 +133,27 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def cmd_train(a) -> int:
+    import dataclasses
+
+    if a.what == "generator":
+        from img2prog.training.generator import PRESETS, GeneratorTrainConfig, train_generator as train
+    else:
+        from img2prog.training.executor import PRESETS, ExecutorTrainConfig, train_executor as train
+    if a.preset not in PRESETS:
+        raise InputError(f"unknown preset {a.preset!r}: expected one of {', '.join(PRESETS)}")
+    cfg = PRESETS[a.preset]
+    over = {k: v for k, v in {"steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
+                              "eval_every": a.eval_every, "eval_count": a.eval_count}.items() if v is not None}
+    cfg = dataclasses.replace(cfg, **over)
+    if a.threads:
+        import torch
+        torch.set_num_threads(a.threads)
+    result = train(cfg, a.out, resume=a.resume, device=a.device, progress=not a.quiet)
+    print(json.dumps({k: v for k, v in result.items() if k != "metrics"}))
+    return 0
+
+
 # ---------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="img2prog", description="Photos and voxel shapes of furniture to 3D shape programs.")
@@ -184,6 +205,22 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(run=cmd_demo)
+
+    t = sub.add_parser("train", help="train the program generator or the neural program executor")
+    t.add_argument("what", choices=["generator", "executor"])
+    t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
+    t.add_argument("--preset", default="default", help="a named config (default, tiny)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.add_argument("--steps", type=int)
+    t.add_argument("--batch", type=int)
+    t.add_argument("--lr", type=float)
+    t.add_argument("--seed", type=int)
+    t.add_argument("--eval-every", type=int)
+    t.add_argument("--eval-count", type=int)
+    t.add_argument("--threads", type=int, help="torch CPU threads")
+    t.add_argument("--device", help="cpu (default), cuda; under torchrun each rank takes its own")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
     b.add_argument("what", choices=["executor"])

@@ -126,6 +126,14 @@ def star(n, hub, foot, radius, angle_deg) -> For:
     return rot(n, 1, line(hub, end, 1))
 
 
+def floor_star(n, drop, radius, angle_deg) -> tuple[For, int]:
+    """A :func:`star` whose feet stand on layer a0 offset 0, its hub ``drop`` voxels
+    above the feet' centres; returns ``(loop, hub height)``."""
+    s = star(n, (1 + drop, 0, 0), 1, radius, angle_deg)
+    d = O - bbox((s,))[0][0]
+    return shift((s,), (d, 0, 0))[0], 1 + drop + d
+
+
 # ------------------------------------------------------------------ random draws
 def ri(rng: np.random.Generator, lo: int, hi: int) -> int:
     """A uniform integer in [lo, hi] (both inclusive)."""

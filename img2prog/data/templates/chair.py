@@ -16,7 +16,7 @@ Templates (uniform weights, 0.25 each):
 1. ``general``: seat (rectangle / square / circle, r 6-11, thickness 1-3 with p 0.8
    else 3-4, seat top 8-13 above the floor), one of 7 leg types (uniform):
    ``four`` legs; ``cylinder`` post (r 1-3) or ``square`` post (r 2-3), each with no
-   base, a circle or square base (thickness 1-2, radius post + 2 .. seat), or a star
+   base, a circle or square base (thickness 1-2, radius post + 2 .. seat - 2), or a star
    of 3-6 Leg Lines in one Rotation loop (spoke length 7-11, hub 0-2 above the feet),
    uniform; ``two_legs_bars`` (2 front legs + 2 floor runners + a floor bar at the
    back: a cantilever/sled frame); ``four_runners`` (4 legs + 2 runners along a1,
@@ -73,11 +73,12 @@ def _spacing(rng, e1, e2, w, l):
     return max(e1 - sh1 - w, 1), max(e2 - sh2 - l, 1)
 
 
-def _star(rng, hub_h, lo=7, hi=11, counts=(3, 3, 4, 4, 5, 6)):
+def _star(rng, lo=7, hi=11, counts=(3, 3, 4, 4, 5, 6)):
+    """A star base on the floor: (loop, hub height)."""
     n = X.pick(rng, list(counts))
     radius = X.ri(rng, lo, hi)
     angle = X.pick(rng, [90, 135, 45, 0])
-    return X.star(n, (hub_h, 0, 0), 1, radius, angle)
+    return X.floor_star(n, X.ri(rng, 0, 2), radius, angle)
 
 
 def _post_with_base(rng, post, lh, seat_r):
@@ -86,10 +87,10 @@ def _post_with_base(rng, post, lh, seat_r):
     if base_kind == "none":
         return [X.support(post, 0, 0, 0, lh, r)], base_kind
     if base_kind == "star":
-        hub = 1 + X.ri(rng, 0, 2)
-        return [X.support(post, hub, 0, 0, lh - hub, r), _star(rng, hub, 7, max(7, min(11, seat_r)))], base_kind
+        spokes, hub = _star(rng, 7, max(7, min(11, seat_r)))
+        return [X.support(post, hub, 0, 0, lh - hub, r), spokes], base_kind
     bt = 1 if X.chance(rng, 0.75) else 2
-    br = X.ri(rng, r + 2, max(r + 3, seat_r))
+    br = X.ri(rng, r + 2, max(r + 3, seat_r - 2))
     return [X.base(base_kind, 0, 0, 0, bt, br), X.support(post, bt, 0, 0, lh - bt, r)], base_kind
 
 
@@ -197,10 +198,10 @@ def swivel(rng):
     seat_top = X.ri(rng, 9, 13)
     lh = seat_top - ts
     kind, r1, r2, e1, e2 = _seat(rng, 6, 10)
-    hub = 1 + X.ri(rng, 0, 2)
+    spokes, hub = _star(rng, 7, 10, (3, 4, 5, 5, 5, 6))
     post = "cylinder" if X.chance(rng, 0.8) else "square"
     pr = X.ri(rng, 1, 2) if post == "cylinder" else 2
-    legs = [X.support(post, hub, 0, 0, lh - hub, pr), _star(rng, hub, 7, 10, (3, 4, 5, 5, 5, 6))]
+    legs = [X.support(post, hub, 0, 0, lh - hub, pr), spokes]
     style = X.pick(rng, ["tilted", "support"])
     backs, geo = _back(rng, style, seat_top, height - seat_top, kind, r2, e1, e2)
     arm_style = X.pick(rng, ["none", "two_beams", "panels"], [0.4, 0.35, 0.25])

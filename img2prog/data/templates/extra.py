@@ -253,6 +253,7 @@ def _box(rng, W, D, H, legs_p=0.3):
     st = X.ri(rng, 1, 2)
     tt = X.ri(rng, 1, 2)
     bt = X.ri(rng, 1, 2)
+    H = max(H, b0 + bt + tt + 5)  # an interior at least 5 tall
     iw = W - st
     over = X.ri(rng, 0, 1)
     out += [X.tr(2, (0, 0, 2 * W - st), X.sideboard(b0, 0, -W, H - tt - b0, D, st)),

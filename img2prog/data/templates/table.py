@@ -41,10 +41,11 @@ Templates (uniform weights, 0.1 each):
    thick, at 2 .. leg_h / 2 when low.
 8. ``trestle``: rectangle top + 2 legs centred in a1 at the a2 ends (section 2 x
    1-3) standing on 2 foot bars along a1, optional stretcher along a2 (p 0.5).
-9. ``desk``: rectangle top (depth r1 >= 6) + 2 sideboards, optional modesty board at
+9. ``desk``: rectangle top (depth r1 >= 6; legs + top 2 * U{6..9}, not taller than
+   wide) + 2 sideboards, optional modesty board at
    the back (+a1, p 0.6, covering the upper 50-70% of the legs), lockers (drawer
-   units, 4-7 wide) on one side or both, standing on the floor or hanging under the
-   top (height 3-5).
+   units, 4-7 wide on one side or 3-5 on both, leaving at least 8 voxels of knee
+   space), standing on the floor or hanging under the top (height 3-5).
 10. ``star_pedestal``: like 2 with a base of 3-6 Leg Lines (radius 1) in one
     ``For(n, Rotation)``, spoke length 7-10, hub 0-2 voxels above the feet.
 
@@ -240,8 +241,7 @@ def trestle(rng):
 
 def desk(rng):
     t = top_thickness(rng)
-    h = leg_height(rng, t)
-    h = max(h, 12 - t)  # a desk is at least 12 tall
+    h = 2 * X.ri(rng, 6, 9) - t  # a desk is 12-18 tall, lower than it is wide
     r2 = X.ri(rng, 10, 12)
     r1 = X.ri(rng, 6, r2 - 1)
     boards, d1, inner, bw = _sideboards(rng, h, r1, r2)
@@ -253,7 +253,8 @@ def desk(rng):
         hb0 = X.ri(rng, (3 * h) // 10, h // 2)
         prog.append(X.board(hb0, d1 - 1 - X.ri(rng, 0, 1), -inner, h - hb0, 1, 2 * inner))
     sides = X.pick(rng, ["one", "both"])
-    lw = X.ri(rng, 4, min(7, inner - 2 if sides == "both" else inner - 3))
+    # leave a knee space of at least 8 voxels between the lockers
+    lw = X.ri(rng, 3, min(5, inner - 4)) if sides == "both" else X.ri(rng, 4, min(7, 2 * inner - 8))
     hanging = X.chance(rng, 0.5)
     lh = X.ri(rng, 3, 5) if hanging else h
     depth = 2 * d1 - bt - 1
@@ -270,12 +271,10 @@ def star_pedestal(rng):
     sup = X.pick(rng, ["cylinder", "square"], [0.7, 0.3])
     sup_r = X.ri(rng, 1, 3) if sup == "cylinder" else X.ri(rng, 2, 3)
     n = X.pick(rng, [3, 4, 4, 5, 5, 6])
-    drop = X.ri(rng, 0, 2)
     radius = X.ri(rng, 7, min(10, min(r1, r2)))
     angle = X.pick(rng, [90, 135, 45, 0])
-    hub = 1 + drop
-    prog = (X.top(kind, h, 0, 0, t, r1, r2), X.support(sup, hub, 0, 0, h - hub, sup_r),
-            X.star(n, (hub, 0, 0), 1, radius, angle))
+    spokes, hub = X.floor_star(n, X.ri(rng, 0, 2), radius, angle)
+    prog = (X.top(kind, h, 0, 0, t, r1, r2), X.support(sup, hub, 0, 0, h - hub, sup_r), spokes)
     return prog, {"top": kind, "support": sup, "spokes": n}
 
 

@@ -1,0 +1,234 @@
+"""The program generator: a 3D ConvNet over (target, canvas), a Block LSTM and a Step LSTM.
+
+For block k the encoder sees two channels, the target shape and the canvas the
+symbolic executor drew from blocks ``0..k-1``; the Block LSTM carries what was drawn;
+the Step LSTM emits the block's 3 steps, each a token over the 22 statement IDs and
+an argument row picked from a (22 x 7) argument matrix by that token.  A block whose
+first token is vacant (ID 0) ends the program.
+
+Training is teacher-forced and cheap (see :func:`teacher_canvases`): every block's
+canvas is computed for the whole batch in one executor pass, and all non-vacant
+blocks (plus the one stop block) are encoded in one batched convolution.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from img2prog.core import constants as C
+
+
+@dataclass
+class GeneratorConfig:
+    """Architecture of :class:`ProgramGenerator`."""
+
+    grid: int = C.GRID_SIZE
+    channels: tuple[int, int, int] = (16, 32, 64)  # measured: 2.7x faster than (32, 64, 128) to train
+    feature: int = 256
+    hidden: int = 256
+    embed: int = 64
+    blocks: int = C.NUM_BLOCKS
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GeneratorConfig":
+        d = dict(d)
+        d["channels"] = tuple(d["channels"])
+        return cls(**d)
+
+
+class VoxelEncoder(nn.Module):
+    """(B, C_in, N, N, N) -> (B, F).  Strided early so 32^3 stays cheap on a CPU;
+    coordinate channels join at N/2 so that positions are easy to read off."""
+
+    def __init__(self, cin: int, channels: tuple[int, int, int], feature: int, grid: int):
+        super().__init__()
+        c1, c2, c3 = channels
+        self.stem = nn.Sequential(nn.Conv3d(cin, c1, 4, 2, 1), nn.BatchNorm3d(c1), nn.ReLU(inplace=True))
+        self.body = nn.Sequential(
+            nn.Conv3d(c1 + 3, c2, 3, 2, 1), nn.BatchNorm3d(c2), nn.ReLU(inplace=True),
+            nn.Conv3d(c2, c3, 3, 2, 1), nn.BatchNorm3d(c3), nn.ReLU(inplace=True),
+            nn.Conv3d(c3, feature, grid // 8), nn.ReLU(inplace=True),
+        )
+        half = grid // 2
+        lin = torch.linspace(-1, 1, half)
+        coords = torch.stack(torch.meshgrid(lin, lin, lin, indexing="ij"))  # (3, N/2, N/2, N/2)
+        self.register_buffer("coords", coords[None], persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.stem(x)
+        h = torch.cat([h, self.coords.to(h.dtype).expand(h.shape[0], -1, -1, -1, -1)], 1)
+        return self.body(h).flatten(1)
+
+
+class ProgramGenerator(nn.Module):
+    """Shapes -> programs in block form.
+
+    Shapes: target ``(B, 1, N, N, N)`` float; canvases ``(B, K, 1, N, N, N)`` (bool or float); blocks
+    ``(B, K, 3, 8)`` (teacher tokens and arguments).
+    """
+
+    def __init__(self, cfg: GeneratorConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or GeneratorConfig()
+        self.encoder = VoxelEncoder(2, cfg.channels, cfg.feature, cfg.grid)
+        self.block_lstm = nn.LSTMCell(cfg.feature, cfg.hidden)
+        self.token_embed = nn.Embedding(C.VOCAB_SIZE + 1, cfg.embed)  # + a start token
+        self.arg_embed = nn.Linear(C.MAX_ARGS, cfg.embed)
+        self.step_lstm = nn.LSTMCell(cfg.hidden + 2 * cfg.embed, cfg.hidden)
+        self.token_head = nn.Linear(cfg.hidden, C.VOCAB_SIZE)
+        self.arg_head = nn.Linear(cfg.hidden, C.VOCAB_SIZE * C.MAX_ARGS)  # the argument matrix
+
+    # -- pieces
+    def encode(self, target: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
+        """(M, 1, N^3) target and canvas -> (M, F)."""
+        x = torch.cat([target, canvas], 1)
+        return self.encoder(x.contiguous(memory_format=torch.channels_last_3d))
+
+    def _steps(self, ctx: torch.Tensor, prev_tok: torch.Tensor, prev_args: torch.Tensor, state):
+        """One Step-LSTM step for M blocks: -> (token logits (M, 22), args matrix (M, 22, 7), state)."""
+        inp = torch.cat([ctx, self.token_embed(prev_tok), self.arg_embed(prev_args / ARG_SCALE)], -1)
+        h, c = self.step_lstm(inp, state)
+        logits = self.token_head(h)
+        args = self.arg_head(h).view(-1, C.VOCAB_SIZE, C.MAX_ARGS) * ARG_SCALE
+        return logits, args, (h, c)
+
+    # -- teacher-forced training pass
+    def forward(self, target: torch.Tensor, canvases: torch.Tensor, blocks: torch.Tensor,
+                live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Teacher-forced logits ``(B, K, 3, 22)`` and argument rows ``(B, K, 3, 7)`` (the
+        row of the teacher's token).  Only blocks where ``live`` (B, K) is set are encoded."""
+        B, K = blocks.shape[:2]
+        feats = target.new_zeros(B, K, self.cfg.feature, dtype=torch.float32)
+        b, k = live.nonzero(as_tuple=True)
+        enc = self.encode(target[b], canvases[b, k].to(target.dtype))
+        feats = feats.index_put((b, k), enc.float())
+        h = feats.new_zeros(B, self.cfg.hidden)
+        c = torch.zeros_like(h)
+        ctx = []
+        for j in range(K):
+            h, c = self.block_lstm(feats[:, j], (h, c))
+            ctx.append(h)
+        ctx = torch.stack(ctx, 1)  # (B, K, H)
+        M = B * K
+        ctx = ctx.reshape(M, -1)
+        tok = blocks[..., 0].reshape(M, C.NUM_STEPS)
+        args = blocks[..., 1:].reshape(M, C.NUM_STEPS, C.MAX_ARGS).float()
+        prev_tok = torch.full((M,), C.VOCAB_SIZE, dtype=torch.long, device=blocks.device)
+        prev_args = args.new_zeros(M, C.MAX_ARGS)
+        state = None
+        out_logits, out_args = [], []
+        for s in range(C.NUM_STEPS):
+            logits, amat, state = self._steps(ctx, prev_tok, prev_args, state)
+            out_logits.append(logits)
+            out_args.append(amat.gather(1, tok[:, s, None, None].expand(-1, 1, C.MAX_ARGS)).squeeze(1))
+            prev_tok, prev_args = tok[:, s], args[:, s]
+        logits = torch.stack(out_logits, 1).view(B, K, C.NUM_STEPS, C.VOCAB_SIZE)
+        pred_args = torch.stack(out_args, 1).view(B, K, C.NUM_STEPS, C.MAX_ARGS)
+        return logits, pred_args
+
+    # -- inference
+    @torch.no_grad()
+    def infer(self, target: torch.Tensor, *, soft: bool = False) -> dict[str, torch.Tensor]:
+        """Greedy decoding with the symbolic executor drawing the canvas.
+
+        Args:
+            target: (B, 1, N, N, N) float occupancy.
+            soft: also return the token probabilities and unrounded arguments
+                (what guided adaptation feeds the neural executor).
+
+        Returns:
+            ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
+            ``probs`` (B, K, 3, 22) and ``args`` (B, K, 3, 7).
+        """
+        from img2prog.executor.symbolic import execute
+
+        B, N, dev = target.shape[0], target.shape[-1], target.device
+        K = self.cfg.blocks
+        blocks = torch.zeros(B, K, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=dev)
+        probs = target.new_zeros(B, K, C.NUM_STEPS, C.VOCAB_SIZE)
+        raw = target.new_zeros(B, K, C.NUM_STEPS, C.MAX_ARGS)
+        done = torch.zeros(B, dtype=torch.bool, device=dev)
+        canvas = torch.zeros_like(target)
+        h = target.new_zeros(B, self.cfg.hidden)
+        c = torch.zeros_like(h)
+        for k in range(K):
+            feat = self.encode(target, canvas).float()
+            h, c = self.block_lstm(feat, (h, c))
+            prev_tok = torch.full((B,), C.VOCAB_SIZE, dtype=torch.long, device=dev)
+            prev_args = target.new_zeros(B, C.MAX_ARGS)
+            state = None
+            for s in range(C.NUM_STEPS):
+                logits, amat, state = self._steps(h, prev_tok, prev_args, state)
+                tok = logits.argmax(-1)
+                a = amat.gather(1, tok[:, None, None].expand(-1, 1, C.MAX_ARGS)).squeeze(1)
+                live = ~done
+                blocks[live, k, s, 0] = tok[live]
+                blocks[live, k, s, 1:] = a[live].round().long()
+                probs[live, k, s] = logits[live].softmax(-1)
+                raw[live, k, s] = a[live]
+                prev_tok, prev_args = tok, a
+            done |= blocks[:, k, 0, 0] == C.ID_VACANT
+            if bool(done.all()):
+                break
+            canvas = execute(blocks[:, : k + 1], size=N).unsqueeze(1).to(target.dtype)
+        blocks = _mask_unused(blocks)
+        out = {"blocks": blocks}
+        if soft:
+            out.update(probs=probs, args=raw)
+        return out
+
+
+ARG_SCALE = 8.0
+"""Arguments enter and leave the networks divided by this (values span about +-16)."""
+
+_ARG_MASK = torch.tensor([[1] * n + [0] * (C.MAX_ARGS - n) for n in C.ARG_COUNTS], dtype=torch.bool)
+"""(22, 7): which argument slots each statement ID uses."""
+
+
+def arg_mask(tokens: torch.Tensor) -> torch.Tensor:
+    """(...,) statement IDs -> (..., 7) bool mask of their used argument slots."""
+    return _ARG_MASK.to(tokens.device)[tokens.clamp(0, C.VOCAB_SIZE - 1)]
+
+
+def _mask_unused(blocks: torch.Tensor) -> torch.Tensor:
+    blocks = blocks.clone()
+    blocks[..., 1:] *= arg_mask(blocks[..., 0]).long()
+    return blocks
+
+
+def live_blocks(blocks: torch.Tensor) -> torch.Tensor:
+    """(B, K, 3, 8) -> (B, K) bool: the non-vacant blocks and the first vacant one (the stop)."""
+    vac = blocks[..., 0, 0] == C.ID_VACANT
+    seen = torch.cumsum(vac.long(), 1)
+    return (seen == 0) | ((seen == 1) & vac)
+
+
+def teacher_canvases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> tuple[torch.Tensor, torch.Tensor]:
+    """Canvases for teacher forcing, in one executor pass.
+
+    Args:
+        blocks: (B, K, 3, 8) ground-truth blocks.
+
+    Returns:
+        ``canvases`` (B, K, N, N, N) bool, canvas k = what blocks ``0..k-1`` draw, and
+        ``live`` (B, K) bool: the non-vacant blocks plus the first vacant one (the stop).
+    """
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    live = live_blocks(blocks)
+    each = execute(blocks.reshape(B * K, 1, C.NUM_STEPS, C.ROW_WIDTH), size=size)  # block j alone
+    each = each.view(B, K, size, size, size)
+    canv = torch.zeros_like(each)
+    for j in range(1, K):  # a running OR: (far) faster than cummax on CPU
+        canv[:, j] = canv[:, j - 1] | each[:, j - 1]
+    return canv, live
+
+
+def config_dict(model: ProgramGenerator) -> dict:
+    return model.cfg.to_dict()

@@ -1,0 +1,60 @@
+"""Checkpoints: ``state_dict`` + config + metrics, written atomically, read with
+``weights_only=True`` so that loading never runs pickled code."""
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from img2prog.core.errors import CheckpointError
+
+FORMAT = "img2prog-checkpoint-1"
+
+
+def save_checkpoint(path: str | os.PathLike, *, kind: str, model: dict, config: dict,
+                    metrics: dict | None = None, extra: dict | None = None, half: bool = False) -> None:
+    """Write a checkpoint atomically.  ``half`` stores floating tensors as fp16 (shipping)."""
+    from img2prog.io.atomic import atomic_write_bytes
+
+    if half:
+        model = {k: (v.half() if v.is_floating_point() else v) for k, v in model.items()}
+    blob = {"format": FORMAT, "kind": kind, "model": model, "config": config,
+            "metrics": metrics or {}, **(extra or {})}
+    buf = io.BytesIO()
+    torch.save(blob, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, *, kind: str | None = None, map_location="cpu") -> dict[str, Any]:
+    """Read a checkpoint; a missing, corrupt, truncated or foreign file raises
+    :class:`CheckpointError` in one line."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # torch raises many types for bad files; all mean 'not a checkpoint'
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint (corrupt or truncated?): {msg[:120]}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an img2prog checkpoint (expected format {FORMAT!r})")
+    if kind is not None and blob.get("kind") != kind:
+        raise CheckpointError(f"{path}: holds a {blob.get('kind')!r} checkpoint, expected {kind!r}")
+    return blob
+
+
+def load_state(module: torch.nn.Module, state: dict, *, path: str | os.PathLike = "checkpoint") -> None:
+    """Load a state_dict (fp16 weights are cast to the module's dtype); mismatches raise
+    :class:`CheckpointError`."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise CheckpointError(f"{path}: weights do not fit this model (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    for k, v in state.items():
+        if v.shape != own[k].shape:
+            raise CheckpointError(f"{path}: weight {k} has shape {tuple(v.shape)}, the model expects {tuple(own[k].shape)}")
+    module.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
