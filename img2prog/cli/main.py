@@ -85,7 +85,7 @@ def cmd_show(a) -> int:
 
     grids, titles = [], []
     for p in a.voxels:
-        v = load_voxels(p)
+        v = load_voxels(p, stack=True)
         if v.ndim == 4:  # a stack, as `execute` writes for several programs
             grids += list(v)
             titles += [f"{Path(p).stem}[{i}]" for i in range(len(v))]
@@ -125,11 +125,27 @@ def cmd_demo(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from img2prog.bench import bench_executor
-
     if a.what == "executor":
+        from img2prog.bench import bench_executor
+
         print(json.dumps(bench_executor(count=a.count, batch_sizes=a.batch, size=a.size,
                                         seconds=a.seconds, device=_device(a.device), seed=a.seed), indent=1))
+    elif a.what == "infer":
+        from img2prog.inference import bench_infer
+
+        for bs in a.batch:
+            print(json.dumps(bench_infer(batch=bs, count=max(a.count // 4, bs), weights=a.weights,
+                                         device=_device(a.device), seed=a.seed)))
+    return 0
+
+
+def cmd_infer(a) -> int:
+    from img2prog.inference import infer_folder
+
+    rows = infer_folder(a.shapes, a.out, weights=a.weights, device=_device(a.device), batch_size=a.batch_size,
+                        progress=not a.quiet, pictures=not a.no_png)
+    ious = [r["iou"] for r in rows]
+    print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
     return 0
 
 
@@ -206,6 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(run=cmd_demo)
 
+    i = sub.add_parser("infer", help="infer programs for voxel shapes (a file or a folder)")
+    i.add_argument("shapes", help=".npz/.npy/.binvox/.mat file or a folder of them")
+    i.add_argument("--out", required=True, type=Path)
+    i.add_argument("--weights", help="generator checkpoint (default: the shipped weights)")
+    i.add_argument("--batch-size", type=int, default=64)
+    i.add_argument("--device")
+    i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
+    i.add_argument("--quiet", action="store_true")
+    i.set_defaults(run=cmd_infer)
+
     t = sub.add_parser("train", help="train the program generator or the neural program executor")
     t.add_argument("what", choices=["generator", "executor"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
@@ -223,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
-    b.add_argument("what", choices=["executor"])
+    b.add_argument("what", choices=["executor", "infer"])
+    b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     b.add_argument("--count", type=int, default=1024, help="template programs")
     b.add_argument("--batch", type=int, nargs="+", default=[1, 256])
     b.add_argument("--size", type=int, default=32)

@@ -133,3 +133,29 @@ counts as stable."""
 
 DEFAULT_CONNECTIVITY: int = 6
 """Neighbourhood of :func:`img2prog.metrics.is_connected`: 6 = face-adjacent voxels only."""
+
+# ---------------------------------------------------------------------------
+# Rendered training sets (img2prog.render): cameras, depth encoding.
+# ---------------------------------------------------------------------------
+RENDER_SIZE: int = 128
+"""Default side of a rendered picture (pixels; pictures are square)."""
+
+RENDER_FOV_DEG: float = 34.0
+"""Horizontal field of view of the render camera: a 50 mm lens as in MarrNet's renders."""
+
+RENDER_ELEVATION_DEG: tuple[float, float] = (0.0, 40.0)
+"""Range of the random camera elevation (degrees above the horizon)."""
+
+RENDER_DISTANCE_RATIO: tuple[float, float] = (2.0, 2.6)
+"""Camera distance / the shape's bounding-box diagonal (MarrNet: 2.2 for unit-diagonal
+shapes), so that the shape fills about half the frame."""
+
+RENDER_TARGET_JITTER: float = 0.02
+"""Standard deviation of the look-at point around the shape's centre, x its diagonal."""
+
+RENDER_DEPTH_SCALE: float = 1e-4
+"""World units (grid side = 1) per count of the 16-bit depth PNGs: depth = png * scale,
+up to 6.5535 grid sides."""
+
+RENDER_FORMAT_VERSION: int = 1
+"""Version of the on-disk layout of a rendered set (``dataset.json``)."""

@@ -61,14 +61,16 @@ _BINVOX_MAX_HEADER_LINES = 16  # a valid header has 5 lines; more means we are r
 
 # --------------------------------------------------------------------------- helpers
 
-def _occupancy(voxels: Any, *, name: str = "voxels") -> np.ndarray:
-    """Return ``voxels`` as a (D, H, W) bool grid.
+def _occupancy(voxels: Any, *, name: str = "voxels", stack: bool = False) -> np.ndarray:
+    """Return ``voxels`` as a (D, H, W) bool grid (or (n, D, H, W) when ``stack``).
 
     bool stays as it is, integers are occupied where non-zero, floats where
     ``>= IOU_THRESHOLD`` (probabilities); NaN is empty.
     """
     arr = np.asarray(voxels)
-    if arr.ndim != 3:
+    if stack and arr.ndim == 4:
+        pass
+    elif arr.ndim != 3:
         raise ShapeError(f"{name}: expected a 3-D grid (D, H, W), got shape {arr.shape}")
     if arr.dtype == bool:
         return arr
@@ -79,16 +81,18 @@ def _occupancy(voxels: Any, *, name: str = "voxels") -> np.ndarray:
     raise ShapeError(f"{name}: expected a bool or numeric grid, got dtype {arr.dtype}")
 
 
-def _file_grid(arr: Any, path: Path) -> np.ndarray:
+def _file_grid(arr: Any, path: Path, stack: bool = False) -> np.ndarray:
     """Check an array read from ``path`` and return it as a contiguous bool grid."""
     arr = np.asarray(arr)
-    if arr.ndim != 3:
+    if stack and arr.ndim == 4:
+        pass
+    elif arr.ndim != 3:
         raise InputError(f"{path}: expected a 3-D voxel grid, got an array of shape {arr.shape}")
     if 0 in arr.shape:
         raise InputError(f"{path}: expected a non-empty voxel grid, got shape {arr.shape}")
     if not (arr.dtype == bool or np.issubdtype(arr.dtype, np.number)):
         raise InputError(f"{path}: expected a bool or numeric voxel grid, got dtype {arr.dtype}")
-    return np.ascontiguousarray(_occupancy(arr, name=str(path)))
+    return np.ascontiguousarray(_occupancy(arr, name=str(path), stack=stack))
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -160,7 +164,7 @@ def save_binvox(path: str | os.PathLike, voxels: Any, *,
     Raises:
         ShapeError: ``voxels`` is not a non-empty 3-D grid.
     """
-    occ = _occupancy(voxels)
+    occ = _occupancy(voxels, stack=ext != ".binvox")
     if 0 in occ.shape:
         raise ShapeError(f"voxels: expected a non-empty grid, got shape {occ.shape}")
     raw = occ.transpose(2, 1, 0)
@@ -229,16 +233,18 @@ def _read_mat(path: Path, key: str | None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- public I/O
 
-def load_voxels(path: str | os.PathLike, *, key: str | None = None) -> np.ndarray:
+def load_voxels(path: str | os.PathLike, *, key: str | None = None, stack: bool = False) -> np.ndarray:
     """Load an occupancy grid, in our frame (a0 up, back toward +a1; module doc).
 
     Args:
         path: ``.npz`` (array ``key``, default ``"voxels"``), ``.npy``, ``.binvox`` or
             Pix3D ``.mat`` (variable ``key``, default ``"voxel"``).
         key: array/variable name for ``.npz`` and ``.mat``; ignored otherwise.
+        stack: also accept a stack ``(n, D, H, W)`` in ``.npz`` / ``.npy`` (as
+            ``img2prog execute`` and ``img2prog sample`` write for several shapes).
 
     Returns:
-        voxels: (D, H, W) bool.  Integer data is occupied where non-zero, float data
+        voxels: (D, H, W) bool, or (n, D, H, W) for a stack.  Integer data is occupied where non-zero, float data
         where ``>= IOU_THRESHOLD``.
 
     Raises:
@@ -255,9 +261,9 @@ def load_voxels(path: str | os.PathLike, *, key: str | None = None) -> np.ndarra
     if p.stat().st_size == 0:
         raise InputError(f"{p}: expected a {ext} voxel file, got an empty file")
     if ext == ".npz":
-        return _file_grid(_read_npz(p, key), p)
+        return _file_grid(_read_npz(p, key), p, stack)
     if ext == ".npy":
-        return _file_grid(_read_npy(p), p)
+        return _file_grid(_read_npy(p), p, stack)
     if ext == ".binvox":
         return _file_grid(_read_binvox(p), p)
     return _read_mat(p, key)
@@ -270,7 +276,8 @@ def save_voxels(path: str | os.PathLike, voxels: Any) -> None:
 
     Args:
         path: destination; the extension picks the format.
-        voxels: (D, H, W) bool (or numeric, made bool as in :func:`load_voxels`).
+        voxels: (D, H, W) bool (or numeric, made bool as in :func:`load_voxels`), or a
+            stack (n, D, H, W) for ``.npz`` / ``.npy``.
 
     Raises:
         InputError: unsupported extension.
@@ -281,7 +288,7 @@ def save_voxels(path: str | os.PathLike, voxels: Any) -> None:
     if ext not in _WRITE_EXTS:
         raise InputError(f"{p}: expected an extension in {list(_WRITE_EXTS)} to save voxels, "
                          f"got {ext or 'no extension'!r}")
-    occ = _occupancy(voxels)
+    occ = _occupancy(voxels, stack=ext != ".binvox")
     if 0 in occ.shape:
         raise ShapeError(f"voxels: expected a non-empty grid, got shape {occ.shape}")
     if ext == ".binvox":

@@ -145,8 +145,11 @@ class ProgramGenerator(nn.Module):
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
             ``probs`` (B, K, 3, 22) and ``args`` (B, K, 3, 7).
         """
+        from img2prog.core.check import check_shape
         from img2prog.executor.symbolic import execute
 
+        g = str(self.cfg.grid)
+        check_shape(target, ["B", "1", g, g, g], name="target")
         B, N, dev = target.shape[0], target.shape[-1], target.device
         K = self.cfg.blocks
         blocks = torch.zeros(B, K, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=dev)

@@ -1,0 +1,138 @@
+"""Shapes -> programs with a trained generator (``img2prog infer``)."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from img2prog.core.errors import InputError
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+SHAPE_EXTS = (".npz", ".npy", ".binvox", ".mat")
+
+
+def shipped_weights(kind: str) -> Path:
+    """Path of the weights shipped in the package for ``kind`` (generator, executor, ...)."""
+    return WEIGHTS_DIR / f"{kind}.pt"
+
+
+def load_generator(path: str | os.PathLike | None = None, *, device=None):
+    """A :class:`~img2prog.models.generator.ProgramGenerator` in eval mode from a
+    checkpoint (default: the shipped weights)."""
+    from img2prog.models.generator import GeneratorConfig, ProgramGenerator
+    from img2prog.training.checkpoint import load_checkpoint, load_state
+
+    path = Path(path) if path else shipped_weights("generator")
+    ck = load_checkpoint(path, kind="generator")
+    cfg = ck["config"]
+    model_cfg = GeneratorConfig.from_dict(cfg["model"] if "model" in cfg else cfg)
+    model = ProgramGenerator(model_cfg)
+    load_state(model, ck["model"], path=path)
+    return model.to(device or "cpu").eval()
+
+
+def find_shapes(src: str | os.PathLike) -> list[tuple[str, np.ndarray]]:
+    """Load one shape file or every shape file below a folder, in the program frame.
+
+    Returns ``[(name, (32, 32, 32) bool)]``; a stack ``(n, 32, 32, 32)`` in one file gives
+    ``name_0007`` entries.  Names are paths relative to the folder with ``/`` -> ``_``.
+    """
+    from img2prog.io.voxels import load_shape, load_voxels, normalize_to_frame
+
+    src = Path(src)
+    if src.is_dir():
+        files = sorted(p for p in src.rglob("*") if p.suffix.lower() in SHAPE_EXTS and p.is_file())
+        if not files:
+            raise InputError(f"{src}: no shape files ({', '.join(SHAPE_EXTS)}) in this folder")
+        root = src
+    elif src.is_file():
+        files, root = [src], src.parent
+    else:
+        raise InputError(f"{src}: no such file or folder")
+    out = []
+    for f in files:
+        name = str(f.relative_to(root).with_suffix("")).replace(os.sep, "_")
+        if f.suffix.lower() in (".npz", ".npy"):
+            v = load_voxels(f, stack=True)
+            if v.ndim == 4:
+                out += [(f"{name}_{i:04d}", x if x.shape == (32, 32, 32) else normalize_to_frame(x))
+                        for i, x in enumerate(v)]
+                continue
+        out.append((name, load_shape(f)))
+    return out
+
+
+def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batch_size: int = 64,
+                 progress: bool = True, pictures: bool = True) -> list[dict]:
+    """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
+    ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
+    and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means)."""
+    from tqdm import tqdm
+
+    from img2prog.dsl.encoding import from_blocks
+    from img2prog.dsl.jsonio import dumps
+    from img2prog.dsl.text import format_program
+    from img2prog.executor.symbolic import execute
+    from img2prog.io.atomic import atomic_write_text
+    from img2prog.io.voxels import save_voxels
+    from img2prog.metrics.shape import shape_metrics
+
+    device = torch.device(device or "cpu")
+    model = load_generator(weights, device=device)
+    shapes = find_shapes(src)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, lines = [], []
+    bar = tqdm(total=len(shapes), desc="infer", unit="shape", disable=not progress)
+    for s in range(0, len(shapes), batch_size):
+        chunk = shapes[s:s + batch_size]
+        x = torch.from_numpy(np.stack([v for _, v in chunk])).to(device).float().unsqueeze(1)
+        if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
+            x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
+        blocks = model.infer(x)["blocks"]
+        pred = execute(blocks).cpu().numpy()
+        for (name, vox), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
+            prog = from_blocks(blk)
+            atomic_write_text(out / f"{name}.prog", format_program(prog) + "\n")
+            save_voxels(out / f"{name}.npz", p)
+            m = shape_metrics(vox, p) if p.any() else {"iou": 0.0, "chamfer": None, "emd": None,
+                                                       "stable": False, "connected": False}
+            rows.append({"name": name, **m})
+            lines.append(dumps(prog, name=name))
+            if pictures:
+                from img2prog.vis.voxels import render_grid, save_png
+
+                save_png(out / f"{name}.png", render_grid([vox, p], titles=[f"{name}: input",
+                                                                            f"program (IoU {m['iou']:.3f})"]))
+        bar.update(len(chunk))
+    bar.close()
+    atomic_write_text(out / "programs.jsonl", "\n".join(lines) + "\n")
+    mean = {k: float(np.mean([r[k] for r in rows if r[k] is not None])) if any(r[k] is not None for r in rows)
+            else None for k in ("iou", "chamfer", "emd", "stable", "connected")}
+    atomic_write_text(out / "metrics.json", json.dumps({"shapes": rows, "mean": mean}, indent=1) + "\n")
+    return rows
+
+
+def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0) -> dict:
+    """ms per shape of greedy program inference (canvas execution included)."""
+    import time
+
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.symbolic import execute
+
+    device = torch.device(device or "cpu")
+    model = load_generator(weights, device=device)
+    blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
+    x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
+    model.infer(x[:batch])  # warm-up
+    t0 = time.perf_counter()
+    for s in range(0, count, batch):
+        model.infer(x[s:s + batch])
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    dt = time.perf_counter() - t0
+    return {"batch": batch, "shapes": count, "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
+            "threads": torch.get_num_threads()}

@@ -1,0 +1,109 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from img2prog.core.errors import CheckpointError, ShapeError
+from img2prog.data.programs import sample_blocks
+from img2prog.executor import execute
+from img2prog.losses.program import generator_loss
+from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
+from img2prog.training.checkpoint import load_checkpoint, save_checkpoint
+from img2prog.training.generator import PRESETS, train_generator
+
+TINY = GeneratorConfig(grid=16, channels=(4, 4, 8), feature=16, hidden=16, embed=4)
+
+
+def batch(n, seed=0):
+    return torch.from_numpy(sample_blocks({"chair": 1, "table": 1}, n, [seed])[0])
+
+
+def test_teacher_canvases_are_the_partial_programs():
+    b = batch(3)
+    canv, live = teacher_canvases(b, size=16)
+    assert canv.shape == (3, 10, 16, 16, 16) and live.shape == (3, 10)
+    for k in range(10):
+        part = b.clone()
+        part[:, k:] = 0
+        assert torch.equal(canv[:, k], execute(part, size=16))
+    n = (b[..., 0, 0] != 0).sum(1)
+    assert torch.equal(live.sum(1), torch.clamp(n + 1, max=10))
+
+
+@pytest.mark.parametrize("B", [1, 2, 5])
+def test_shapes_over_batch_sizes(B, device):
+    model = ProgramGenerator(TINY).to(device)
+    b = batch(B).to(device)
+    canv, live = teacher_canvases(b, size=16)
+    target = execute(b, size=16).unsqueeze(1).float()
+    logits, args = model(target, canv.unsqueeze(2), b, live)
+    assert logits.shape == (B, 10, 3, 22) and args.shape == (B, 10, 3, 7)
+    out = model.eval().infer(target, soft=True)
+    assert out["blocks"].shape == (B, 10, 3, 8) and out["blocks"].dtype == torch.long
+    assert out["probs"].shape == (B, 10, 3, 22) and out["args"].shape == (B, 10, 3, 7)
+    assert torch.allclose(out["probs"][:, 0].sum(-1), torch.ones(B, 3, device=device))
+
+
+def test_infer_checks_the_grid():
+    with pytest.raises(ShapeError, match=r"target: expected shape \(B, 1, 16, 16, 16\), got \(2, 1, 32, 32, 32\)"):
+        ProgramGenerator(TINY).infer(torch.zeros(2, 1, 32, 32, 32))
+
+
+def test_loss_decreases_on_a_tiny_overfit_set():
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    b = batch(4, seed=3)
+    canv, live = teacher_canvases(b, size=16)
+    target = execute(b, size=16).unsqueeze(1).float()
+    losses = []
+    for _ in range(60):
+        logits, args = model(target, canv.unsqueeze(2), b, live)
+        loss, _ = generator_loss(logits, args, b, live)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.3 * losses[0]
+
+
+def test_two_step_smoke_training_and_resume(tmp_path):
+    cfg = PRESETS["tiny"]
+    r = train_generator(cfg, tmp_path, progress=False, log=lambda *_: None)
+    assert r["steps"] == 2 and (tmp_path / "last.pt").is_file() and (tmp_path / "best.pt").is_file()
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["model"]["grid"] == 16
+    ck = load_checkpoint(tmp_path / "last.pt", kind="generator")
+    assert ck["step"] == 2 and "optim" in ck
+    import dataclasses
+    msgs = []
+    train_generator(dataclasses.replace(cfg, steps=3), tmp_path, resume=True, progress=False, log=msgs.append)
+    assert any("resumed" in m and "step 2" in m for m in msgs)
+    assert load_checkpoint(tmp_path / "last.pt")["step"] == 3
+
+
+def test_bad_checkpoints(tmp_path):
+    p = tmp_path / "g.pt"
+    save_checkpoint(p, kind="generator", model=ProgramGenerator(TINY).state_dict(), config={})
+    data = p.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="trunc.pt: not a readable checkpoint"):
+        load_checkpoint(tmp_path / "trunc.pt")
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an img2prog checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="holds a 'generator' checkpoint, expected 'executor'"):
+        load_checkpoint(p, kind="executor")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_ddp_two_processes(tmp_path):
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "img2prog.cli.main", "train", "generator", "--preset", "tiny", "--out", str(tmp_path), "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert load_checkpoint(tmp_path / "last.pt")["step"] == 2
