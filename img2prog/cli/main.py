@@ -32,16 +32,6 @@ def _device(name: str | None):
     return dev
 
 
-def _out_folder(path: Path) -> Path:
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{path}: exists and is not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{path}: cannot create folder ({e.strerror})") from None
-    return path
-
-
 # ---------------------------------------------------------------- commands
 def cmd_execute(a) -> int:
     import numpy as np
@@ -119,7 +109,9 @@ def cmd_sample(a) -> int:
 def cmd_demo(a) -> int:
     from img2prog.demo import run_demo
 
-    out = run_demo(_out_folder(Path(a.out)), seed=a.seed, progress=not a.quiet)
+    from img2prog.io.atomic import ensure_folder
+
+    out = run_demo(ensure_folder(a.out), seed=a.seed, progress=not a.quiet)
     print(f"demo written to {out}/ (open {out / 'demo.png'})")
     return 0
 

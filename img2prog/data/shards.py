@@ -81,7 +81,7 @@ def write_sample_set(out: str | os.PathLike, cfg: SampleSetConfig, *, progress: 
     from img2prog.data.sampling import CATEGORIES, sample_program
     from img2prog.dsl.jsonio import dumps
     from img2prog.executor.symbolic import execute
-    from img2prog.io.atomic import atomic_write_bytes, atomic_write_text
+    from img2prog.io.atomic import atomic_write_bytes, atomic_write_text, ensure_folder
 
     if cfg.category not in CATEGORIES:
         raise InputError(f"unknown category {cfg.category!r}: expected one of {', '.join(CATEGORIES)}")
@@ -89,15 +89,7 @@ def write_sample_set(out: str | os.PathLike, cfg: SampleSetConfig, *, progress: 
         raise InputError(f"count must be at least 1, got {cfg.count}")
     if cfg.shard_size < 1:
         raise InputError(f"shard size must be at least 1, got {cfg.shard_size}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{out}: cannot create folder ({e.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise InputError(f"{out}: folder is not writable")
+    out = ensure_folder(out)
     _check_index(out, cfg)
     n_shards = -(-cfg.count // cfg.shard_size)
     index = {**asdict(cfg), "shards": n_shards, "format": "img2prog-samples-1"}

@@ -12,6 +12,20 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def ensure_folder(path: str | os.PathLike) -> Path:
+    """Make ``path`` (and its parents) a writable folder, or raise one-line InputError."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{path}: cannot create folder ({e.strerror})") from None
+    if not os.access(path, os.W_OK):
+        raise InputError(f"{path}: folder is not writable")
+    return path
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success it replaces ``path``."""
