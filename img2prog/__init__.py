@@ -52,8 +52,11 @@ def load(path):
     return load_shape(path)
 
 
-def metrics(reference, prediction) -> dict:
-    """IoU, Chamfer distance, EMD, stability and connectivity of ``prediction``."""
-    from img2prog.metrics.shape import shape_metrics
+def __getattr__(name: str):
+    # ``img2prog.metrics(a, b)``: the metrics package is callable (IoU, CD, EMD,
+    # stable, connected of the prediction); loaded on first use.
+    if name == "metrics":
+        import importlib
 
-    return shape_metrics(reference, prediction)
+        return importlib.import_module("img2prog.metrics")
+    raise AttributeError(f"module 'img2prog' has no attribute {name!r}")

@@ -34,6 +34,20 @@ def load_generator(path: str | os.PathLike | None = None, *, device=None):
     return model.to(device or "cpu").eval()
 
 
+def load_neural_executor(path: str | os.PathLike | None = None, *, device=None):
+    """A :class:`~img2prog.models.neural_executor.NeuralExecutor` in eval mode from a
+    checkpoint (default: the shipped weights)."""
+    from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
+    from img2prog.training.checkpoint import load_checkpoint, load_state
+
+    path = Path(path) if path else shipped_weights("executor")
+    ck = load_checkpoint(path, kind="executor")
+    cfg = ck["config"]
+    model = NeuralExecutor(NeuralExecutorConfig.from_dict(cfg["model"] if "model" in cfg else cfg))
+    load_state(model, ck["model"], path=path)
+    return model.to(device or "cpu").eval()
+
+
 def find_shapes(src: str | os.PathLike) -> list[tuple[str, np.ndarray]]:
     """Load one shape file or every shape file below a folder, in the program frame.
 
@@ -81,8 +95,8 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
     from img2prog.metrics.shape import shape_metrics
 
     device = torch.device(device or "cpu")
-    model = load_generator(weights, device=device)
     shapes = find_shapes(src)
+    model = load_generator(weights, device=device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, lines = [], []

@@ -120,14 +120,47 @@ def cmd_bench(a) -> int:
     if a.what == "executor":
         from img2prog.bench import bench_executor
 
-        print(json.dumps(bench_executor(count=a.count, batch_sizes=a.batch, size=a.size,
+        print(json.dumps(bench_executor(count=a.count or 1024, batch_sizes=a.batch or [1, 256], size=a.size or 32,
                                         seconds=a.seconds, device=_device(a.device), seed=a.seed), indent=1))
     elif a.what == "infer":
         from img2prog.inference import bench_infer
 
-        for bs in a.batch:
-            print(json.dumps(bench_infer(batch=bs, count=max(a.count // 4, bs), weights=a.weights,
+        for bs in a.batch or [64]:
+            print(json.dumps(bench_infer(batch=bs, count=a.count or 256, weights=a.weights,
                                          device=_device(a.device), seed=a.seed)))
+    else:
+        from img2prog.cli.render_commands import bench_render
+
+        print(json.dumps(bench_render(programs=a.count or 200, views=a.views, size=a.size or 128,
+                                      workers=a.workers, seed=a.seed), indent=1))
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    import torch
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    dev = _device(a.device)
+    if a.what == "generator":
+        from img2prog.inference import load_generator
+        from img2prog.training.generator import evaluate_generator
+
+        model = load_generator(a.weights, device=dev)
+        res = evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev, progress=not a.quiet)
+    else:
+        from img2prog.inference import load_neural_executor
+        from img2prog.training.executor import evaluate_executor
+
+        model = load_neural_executor(a.weights, device=dev)
+        res = evaluate_executor(model, count=a.count or 30000, seed=a.seed, device=dev)
+    res = {"weights": str(a.weights or "shipped"), "seed": a.seed, **res}
+    text = json.dumps(res, indent=1)
+    print(text)
+    if a.json:
+        from img2prog.io.atomic import atomic_write_text
+
+        atomic_write_text(a.json, text + "\n")
     return 0
 
 
@@ -145,9 +178,9 @@ def cmd_train(a) -> int:
     import dataclasses
 
     if a.what == "generator":
-        from img2prog.training.generator import PRESETS, GeneratorTrainConfig, train_generator as train
+        from img2prog.training.generator import PRESETS, train_generator as train
     else:
-        from img2prog.training.executor import PRESETS, ExecutorTrainConfig, train_executor as train
+        from img2prog.training.executor import PRESETS, train_executor as train
     if a.preset not in PRESETS:
         raise InputError(f"unknown preset {a.preset!r}: expected one of {', '.join(PRESETS)}")
     cfg = PRESETS[a.preset]
@@ -224,6 +257,17 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
 
+    ev = sub.add_parser("evaluate", help="held-out evaluation of the generator or the neural executor")
+    ev.add_argument("what", choices=["generator", "executor"])
+    ev.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
+    ev.add_argument("--seed", type=int, default=1_000_003, help="held-out stream (training never uses it)")
+    ev.add_argument("--json", type=Path, help="also write the result here")
+    ev.add_argument("--threads", type=int)
+    ev.add_argument("--device")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(run=cmd_evaluate)
+
     t = sub.add_parser("train", help="train the program generator or the neural program executor")
     t.add_argument("what", choices=["generator", "executor"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
@@ -241,15 +285,22 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
-    b.add_argument("what", choices=["executor", "infer"])
+    b.add_argument("what", choices=["executor", "infer", "render"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
-    b.add_argument("--count", type=int, default=1024, help="template programs")
-    b.add_argument("--batch", type=int, nargs="+", default=[1, 256])
-    b.add_argument("--size", type=int, default=32)
+    b.add_argument("--count", type=int,
+                   help="template programs (executor 1024, infer 256, render 200 split over chair and table)")
+    b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")
+    b.add_argument("--size", type=int, help="grid side (executor 32) or image side (render 128)")
+    b.add_argument("--views", type=int, default=5, help="render: views per program")
+    b.add_argument("--workers", type=int, default=2, help="render: processes")
     b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--device")
     b.set_defaults(run=cmd_bench)
+
+    from img2prog.cli.render_commands import add_parsers  # render-dataset, render, contact-sheet
+
+    add_parsers(sub)
     return p
 
 
@@ -260,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     except Img2ProgError as e:
         print(f"img2prog {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `img2prog evaluate ... | head`
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"img2prog {args.command}: interrupted", file=sys.stderr)
         return 130

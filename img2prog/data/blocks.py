@@ -187,7 +187,7 @@ def noisy_inputs(blocks, rng, *, confidence: tuple[float, float] = TOKEN_CONFIDE
         raise ShapeError(f"blocks: expected shape (M, {C.NUM_STEPS}, {C.ROW_WIDTH}), got {tuple(b.shape)}")
     g = _torch_generator(rng)
     tok, args = clean_inputs(b)
-    if int(tok.min(initial=0) if tok.numel() else 0) < 0 or (tok.numel() and int(tok.max()) >= C.VOCAB_SIZE):
+    if tok.numel() and (int(tok.min()) < 0 or int(tok.max()) >= C.VOCAB_SIZE):
         raise ShapeError(f"blocks: statement IDs must lie in [0, {C.VOCAB_SIZE - 1}]")
     M = tok.shape[0]
     lo, hi = confidence

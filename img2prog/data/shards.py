@@ -75,7 +75,6 @@ def write_sample_set(out: str | os.PathLike, cfg: SampleSetConfig, *, progress: 
     Returns:
         The index written to ``index.json`` (with ``shards`` and ``done`` counts).
     """
-    import torch
     from tqdm import tqdm
 
     from img2prog.data.sampling import CATEGORIES, sample_program

@@ -164,7 +164,7 @@ def save_binvox(path: str | os.PathLike, voxels: Any, *,
     Raises:
         ShapeError: ``voxels`` is not a non-empty 3-D grid.
     """
-    occ = _occupancy(voxels, stack=ext != ".binvox")
+    occ = _occupancy(voxels)
     if 0 in occ.shape:
         raise ShapeError(f"voxels: expected a non-empty grid, got shape {occ.shape}")
     raw = occ.transpose(2, 1, 0)

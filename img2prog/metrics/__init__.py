@@ -1,4 +1,7 @@
 """Shape metrics: IoU, Chamfer distance, EMD (Pix3D protocol; Pix3D: CC BY 4.0), stability, connectivity."""
+import sys
+import types
+
 from img2prog.metrics.shape import (
     chamfer_distance,
     chamfer_points,
@@ -26,3 +29,14 @@ __all__ = [
     "shape_metrics",
     "surface_points",
 ]
+
+
+class _CallableModule(types.ModuleType):
+    """``img2prog.metrics(a, b)`` is :func:`shape_metrics`: the package is the API's
+    ``metrics`` function too, so importing the package never hides the function."""
+
+    def __call__(self, reference, prediction, **kwargs):
+        return shape_metrics(reference, prediction, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -3,18 +3,41 @@
 A differentiable stand-in for the symbolic executor, used by guided adaptation to
 backpropagate a voxel loss into the generator's soft tokens and unrounded arguments.
 
-Architecture (the reference's, sized for CPUs): the token of each step is embedded as
-``probs @ E`` (so soft one-hots work as well as IDs), the arguments (divided by
-``ARG_SCALE``) by a linear layer, both to ``embed``; an LSTM reads the 3 steps; its
-last hidden state gives a ``code``; a linear layer maps it to a ``(C0, 4, 4, 4)``
-volume that ``ConvTranspose3d`` layers (kernel 4, stride 2) double up to ``N^3``
-occupancy logits.  Every decoder stage adds a learned per-position bias map, which is
-what CoordConv's coordinate channels amount to after a convolution but costs one add
-instead of a concatenation: it lets the decoder place parts at exact voxels.
+Architecture.  The reference's core, sized for CPUs: the token of each step is
+embedded as ``probs @ E`` (so soft one-hots work as well as IDs), the arguments
+(divided by ``ARG_SCALE``) by a linear layer, both to ``embed``; an LSTM reads the 3
+steps; its last hidden state gives a ``code``; a linear layer maps it to a
+``(C0, 4, 4, 4)`` volume that ``ConvTranspose3d`` layers (kernel 4, stride 2) double
+up to ``N/2``; the last doubling is a sub-pixel convolution (``Conv3d`` with kernel 3
+to 8 phases, shuffled into ``N^3`` logits), a superset of a stride-2 transposed
+convolution that runs about 4x faster on CPUs than a ``ConvTranspose3d`` to one channel
+(measured: 25 ms vs 98 ms forward at batch 64, bf16, one core).  Every decoder stage
+adds a learned per-position bias map (what CoordConv's coordinate channels amount to
+after a convolution, for one add).
+
+On top, for precision at a CPU budget (a plain code -> deconvolution decoder reached
+only IoU 0.66 single / 0.33 compound after 96k training blocks here):
+
+* :class:`Anchors`: positions on each axis as token-conditioned *linear* maps of the
+  raw arguments (``theta = sum_s (p_s @ W_s) . args_s + p_s @ b_s``).  Every bound the
+  symbolic executor uses is such a combination (``h``, ``h + t``, ``c - r``,
+  ``s + k * d``), so a position is exact instead of having to be squeezed through the
+  code; soft steps ``sigmoid(kappa (x - theta))`` turn them into features of the voxel
+  coordinates, smooth in the arguments (guided adaptation backpropagates through them).
+  Disc anchors (centre and radius in the (a1, a2) plane) do the same for discs.
+* :class:`FactorHead`: terms ``T_r = a_r(x_r) + B_r(x_s, x_t)``, a 1-D profile along
+  axis r plus a 2-D map over the other two, small MLPs over (code, anchor features,
+  position) evaluated on N and N^2 points only.  A sum of two logits is positive only
+  where both are (an AND), so one term draws a box, an axis-aligned grid or stack of
+  boxes, a disc or a cross of arms (r = 0), or a tilted back (r = 2) -- nearly every
+  template block.  The terms are merged by a soft OR (logsumexp) and the
+  deconvolutions add a residual (zero at initialisation) for what no term draws (free
+  segments, rotated lines).  (An earlier soft OR of terms *and* deconvolutions let
+  the terms die: pushed far below the deconvolutions, they got no gradient.)
 
 A program is executed block by block and the blocks are merged by a voxel-wise max of
 their probabilities (:meth:`NeuralExecutor.execute_program`); vacant blocks are
-included and draw (almost) nothing.
+included and draw (almost) nothing.  Use the model in ``eval()`` mode there (BatchNorm).
 """
 from __future__ import annotations
 
@@ -45,6 +68,11 @@ class NeuralExecutorConfig:
     channels: tuple[int, ...] = (64, 32, 16)
     norm: bool = True  # BatchNorm3d after the hidden deconvolutions
     pos_bias: bool = True  # a learned (C, n, n, n) bias map at every decoder stage
+    factor_head: bool = True  # the three "1-D profile + 2-D map" terms (FactorHead)
+    factor_hidden: int = 32
+    anchors: int = 16  # positions per axis (Anchors)
+    disc_anchors: int = 4  # discs in the (a1, a2) plane
+    factor_axes: tuple[int, ...] = (0, 2)  # the profile axis of each term (0: boxes, discs; 2: tilted backs)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -53,6 +81,8 @@ class NeuralExecutorConfig:
     def from_dict(cls, d: dict) -> "NeuralExecutorConfig":
         d = dict(d)
         d["channels"] = tuple(d["channels"])
+        if "factor_axes" in d:
+            d["factor_axes"] = tuple(d["factor_axes"])
         return cls(**d)
 
     def check(self) -> None:
@@ -64,8 +94,142 @@ class NeuralExecutorConfig:
         if len(self.channels) != int(stages):
             raise Img2ProgError(f"channels: grid {self.grid} needs {int(stages)} decoder widths, "
                                 f"got {len(self.channels)} ({self.channels})")
-        if min(self.embed, self.hidden, self.code, *self.channels) < 1:
-            raise Img2ProgError("embed, hidden, code and channels must be positive")
+        if min(self.embed, self.hidden, self.code, self.factor_hidden, self.anchors, *self.channels) < 1 \
+                or self.disc_anchors < 0:
+            raise Img2ProgError("embed, hidden, code, factor_hidden, anchors and channels must be positive")
+
+
+def voxel_centres(grid: int) -> torch.Tensor:
+    """(N,) voxel centres in program units (offsets from the centre on the 32^3 grid):
+    on 32^3, voxel i has centre ``i + 0.5 - 16``."""
+    return (torch.arange(grid, dtype=torch.float32) + 0.5) * (C.GRID_SIZE / grid) - C.CENTER
+
+
+class Anchors(nn.Module):
+    """Token-conditioned linear maps of the raw arguments.
+
+    ``theta[k] = sum_s sum_j (p_s @ W[s])[k, j] * args_s[j] + (p_s @ b[s])[k]`` for
+    ``3 * anchors`` axis positions and ``disc_anchors`` discs (centre a1, centre a2,
+    radius), all in program units.
+    """
+
+    def __init__(self, anchors: int, discs: int):
+        super().__init__()
+        self.ka, self.kd = anchors, discs
+        out = 3 * anchors + 3 * discs
+        self.W = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out, C.MAX_ARGS) * 0.15)
+        self.b = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out) * 3.0)
+
+    def forward(self, probs: torch.Tensor, args: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M, 3, 22) probabilities, (M, 3, 7) args -> axis positions (M, 3, anchors) and
+        discs (M, discs, 3)."""
+        W, b = self.W.to(probs.dtype), self.b.to(probs.dtype)
+        mix = torch.einsum("mst,stkj->mskj", probs, W)  # (M, 3, K, 7)
+        theta = torch.einsum("mskj,msj->mk", mix, args) + torch.einsum("mst,stk->mk", probs, b)
+        M = theta.shape[0]
+        axis = theta[:, : 3 * self.ka].view(M, 3, self.ka)
+        disc = theta[:, 3 * self.ka:].view(M, self.kd, 3)
+        return axis, disc
+
+
+class FactorHead(nn.Module):
+    """Occupancy terms ``T_r = a_r(x_r) + B_r(x_s, x_t)`` for the axes r in ``axes``, merged
+    by a soft OR (logsumexp): (M, code) -> (M, N, N, N) logits.
+
+    ``a_r`` is an MLP over (code, anchor steps on axis r, Fourier position); ``B_r`` an
+    MLP over (code, anchor steps on axes s and t, positions, and for r = 0 the disc
+    features), each evaluated on N or N^2 points only.
+    """
+
+    def __init__(self, code: int, grid: int, hidden: int, anchors: int, discs: int, axes=(0, 2),
+                 freqs=(1, 2, 4, 8)):
+        super().__init__()
+        x = voxel_centres(grid) / C.CENTER  # in (-1, 1)
+        pe = [x] + [f(math.pi * k * x) for k in freqs for f in (torch.sin, torch.cos)]
+        self.register_buffer("pe", torch.stack(pe, -1), persistent=False)  # (N, P)
+        self.register_buffer("x", voxel_centres(grid), persistent=False)  # (N,) program units
+        P, H, K, R = self.pe.shape[1], hidden, anchors, len(axes)
+        self.H, self.kd, self.axes = H, discs, tuple(axes)
+        self.planes = [tuple(a for a in range(3) if a != r) for r in self.axes]
+        self.log_kappa = nn.Parameter(torch.full((3, K), math.log(3.0)))
+        self.log_kappa_disc = nn.Parameter(torch.full((max(discs, 1),), math.log(3.0)))
+
+        def table(*shape):
+            return nn.Parameter(torch.randn(*shape) / math.sqrt(shape[-2]))
+
+        # 1-D profiles a_r: two hidden layers
+        self.line_code = nn.Linear(code, R * H)
+        self.line_pos = table(R, P, H)
+        self.line_anchor = table(R, K, H)
+        self.line_mid = table(R, H, H)
+        self.line_code2 = nn.Linear(code, R * H)
+        self.line_out = nn.Parameter(torch.randn(R, H) / math.sqrt(H))
+        self.line_bias = nn.Parameter(torch.zeros(R))
+        # 2-D maps B_r over (s, t)
+        self.plane_code = nn.Linear(code, R * H)
+        self.plane_pos = table(2 * R, P, H)  # [r] for axis s, [R + r] for axis t
+        self.plane_anchor = table(2 * R, K, H)
+        self.plane_disc = table(max(discs, 1), H)
+        self.plane_mid = table(R, H, H)
+        self.plane_code2 = nn.Linear(code, R * H)
+        self.plane_out = nn.Parameter(torch.randn(R, H) / math.sqrt(H))
+        self.plane_bias = nn.Parameter(torch.full((R,), -2.0))
+
+    def forward(self, code: torch.Tensor, axis: torch.Tensor, disc: torch.Tensor) -> torch.Tensor:
+        M, H, R = code.shape[0], self.H, len(self.axes)
+        dt = code.dtype
+        pe = self.pe.to(dt)
+        N = pe.shape[0]
+        # the soft steps at full precision (float32 or better), then in the compute dtype
+        pd = torch.promote_types(axis.dtype, torch.float32)
+        xp, axis, disc = self.x.to(pd), axis.to(pd), disc.to(pd)
+        with torch.autocast(code.device.type, enabled=False):
+            kappa = self.log_kappa.exp().to(pd)
+            steps = torch.sigmoid(kappa[None, :, None, :] * (xp[None, None, :, None] - axis[:, :, None, :]))
+            if self.kd and 0 in self.axes:
+                d2 = (xp[None, None, :, None] - disc[:, :, None, None, 0]) ** 2 \
+                    + (xp[None, None, None, :] - disc[:, :, None, None, 1]) ** 2  # (M, D, N, N)
+                kd = self.log_kappa_disc.exp().to(pd)[None, :, None, None]
+                inside = torch.sigmoid(kd * (disc[:, :, None, None, 2].abs() - torch.sqrt(d2 + 0.25)))
+        steps = steps.to(dt)  # (M, 3, N, K)
+        # profiles a_r(x_r): (M, R, N)
+        h = (self.line_code(code).view(M, R, 1, H) + torch.einsum("np,rph->rnh", pe, self.line_pos.to(dt))[None]
+             + torch.einsum("mrnk,rkh->mrnh", steps[:, list(self.axes)], self.line_anchor.to(dt)))
+        h = F.relu(torch.einsum("mrnh,rhk->mrnk", F.relu(h), self.line_mid.to(dt))
+                   + self.line_code2(code).view(M, R, 1, H))
+        a = torch.einsum("mrnh,rh->mrn", h, self.line_out.to(dt)) + self.line_bias.to(dt)[:, None]
+        # maps B_r(x_s, x_t): (M, R, N, N)
+        pos = torch.einsum("np,rph->rnh", pe, self.plane_pos.to(dt))  # (2R, N, H)
+        s_ax = [s for s, _ in self.planes]
+        t_ax = [t for _, t in self.planes]
+        fs = torch.einsum("mrnk,rkh->mrnh", steps[:, s_ax], self.plane_anchor[:R].to(dt)) + pos[None, :R]
+        ft = torch.einsum("mrnk,rkh->mrnh", steps[:, t_ax], self.plane_anchor[R:].to(dt)) + pos[None, R:]
+        g = self.plane_code(code).view(M, R, 1, 1, H) + fs[:, :, :, None] + ft[:, :, None, :]  # (M, R, N, N, H)
+        if self.kd and 0 in self.axes:  # discs lie in the (a1, a2) plane: the map of term r = 0
+            r0 = self.axes.index(0)
+            dfeat = torch.einsum("mdst,dh->msth", inside.to(dt), self.plane_disc.to(dt))[:, None]
+            if R > 1:
+                parts = [dfeat.new_zeros(M, 1, N, N, H)] * R
+                parts[r0] = dfeat
+                dfeat = torch.cat(parts, 1)
+            g = g + dfeat
+        g = F.relu(torch.einsum("mrsth,rhk->mrstk", F.relu(g), self.plane_mid.to(dt))
+                   + self.plane_code2(code).view(M, R, 1, 1, H))
+        b = torch.einsum("mrsth,rh->mrst", g, self.plane_out.to(dt)) + self.plane_bias.to(dt)[:, None, None]
+        a, b = a.float(), b.float()
+        view = {0: (slice(None), None, None), 1: (None, slice(None), None), 2: (None, None, slice(None))}
+        terms = []
+        for i, r in enumerate(self.axes):
+            s_, t_ = self.planes[i]
+            bi = b[:, i]
+            # B_r over (s, t) -> broadcast along r
+            bi = bi.unsqueeze(1 + r)
+            terms.append(a[:, i][(slice(None), *view[r])] + bi)
+        if len(terms) == 1:
+            return terms[0]
+        if len(terms) == 2:  # logsumexp(x, y) = y + softplus(x - y): fewer passes over N^3
+            return terms[1] + F.softplus(terms[0] - terms[1])
+        return torch.stack(terms, 1).logsumexp(1)
 
 
 class NeuralExecutor(nn.Module):
@@ -75,6 +239,12 @@ class NeuralExecutor(nn.Module):
         tokens: (M, 3) int64 statement IDs, or (M, 3, 22) float probabilities.
         args: (M, 3, 7) float arguments in voxel units (continuous, unrounded).
         returns: (M, N, N, N) occupancy logits (sigmoid > 0.5 = occupied).
+
+    Example:
+        >>> cfg = NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4))
+        >>> net = NeuralExecutor(cfg).eval()
+        >>> net(torch.zeros(2, 3, dtype=torch.long), torch.zeros(2, 3, 7)).shape
+        torch.Size([2, 16, 16, 16])
     """
 
     def __init__(self, cfg: NeuralExecutorConfig | None = None):
@@ -92,13 +262,25 @@ class NeuralExecutor(nn.Module):
         self.norms = nn.ModuleList()
         self.biases = nn.ParameterList()
         for i in range(len(cfg.channels)):
-            self.ups.append(nn.ConvTranspose3d(widths[i], widths[i + 1], 4, 2, 1))
             last = i + 1 == len(cfg.channels)
+            if last:  # sub-pixel: 8 phases at N/2, shuffled to N
+                self.ups.append(nn.Conv3d(widths[i], 8, 3, 1, 1))
+            else:
+                self.ups.append(nn.ConvTranspose3d(widths[i], widths[i + 1], 4, 2, 1))
             self.norms.append(nn.BatchNorm3d(widths[i + 1]) if cfg.norm and not last else nn.Identity())
         if cfg.pos_bias:
-            for i in range(len(cfg.channels) + 1):  # the 4^3 volume and every deconvolution's output
+            for i in range(len(cfg.channels) + 1):  # the 4^3 volume and every stage's output
                 n = 4 * 2 ** i
                 self.biases.append(nn.Parameter(torch.zeros(1, widths[i], n, n, n)))
+        self.ups.to(memory_format=torch.channels_last_3d)  # (the rest holds 4-d tables: not model-wide)
+        if cfg.factor_head:
+            self.anchor_map = Anchors(cfg.anchors, cfg.disc_anchors)
+            self.factor = FactorHead(cfg.code, cfg.grid, cfg.factor_hidden, cfg.anchors, cfg.disc_anchors,
+                                     axes=cfg.factor_axes)
+            nn.init.zeros_(self.ups[-1].weight)  # the deconvolutions start as a zero residual
+            nn.init.zeros_(self.ups[-1].bias)
+        else:
+            self.anchor_map, self.factor = None, None
 
     # -- entry checks
     @staticmethod
@@ -126,17 +308,20 @@ class NeuralExecutor(nn.Module):
                              f"and {tuple(args.shape)}")
 
     # -- pieces
-    def encode(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
-        """(M, 3) IDs or (M, 3, 22) probabilities, (M, 3, 7) args -> (M, code)."""
+    def _probs(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         if not tokens.is_floating_point():
-            tokens = F.one_hot(tokens.long(), C.VOCAB_SIZE).to(args.dtype)
-        emb = tokens.to(self.token_embed.dtype) @ self.token_embed  # (M, 3, E)
-        x = torch.cat([emb, self.arg_embed(args.to(self.token_embed.dtype) / ARG_SCALE)], -1)
+            return F.one_hot(tokens.long(), C.VOCAB_SIZE).to(args.dtype)
+        return tokens.to(args.dtype)
+
+    def encode(self, probs: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
+        """(M, 3, 22) probabilities, (M, 3, 7) args -> (M, code)."""
+        emb = probs @ self.token_embed.to(probs.dtype)  # (M, 3, E)
+        x = torch.cat([emb, self.arg_embed(args / ARG_SCALE)], -1)
         _, (h, _) = self.lstm(x)
         return self.to_code(h[-1])
 
     def decode(self, code: torch.Tensor) -> torch.Tensor:
-        """(M, code) -> (M, N, N, N) logits."""
+        """(M, code) -> (M, N, N, N) logits of the deconvolutions alone."""
         h = F.relu(self.to_volume(code)).view(code.shape[0], self.cfg.channels[0], 4, 4, 4)
         if self.cfg.pos_bias:
             h = h + self.biases[0].to(h.dtype)
@@ -144,11 +329,25 @@ class NeuralExecutor(nn.Module):
         last = len(self.ups) - 1
         for i, (up, norm) in enumerate(zip(self.ups, self.norms)):
             h = up(h)
+            if i == last:
+                h = _voxel_shuffle(h)
             if self.cfg.pos_bias:
                 h = h + self.biases[i + 1].to(h.dtype)
             if i < last:
                 h = F.relu(norm(h))
         return h[:, 0]
+
+    def _logits(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
+        probs = self._probs(tokens, args)
+        code = self.encode(probs, args)
+        out = self.decode(code)
+        if self.factor is not None:  # the terms' soft OR, plus the deconvolutions as a residual
+            # positions in float32 (or better): bf16 would round a bound of 16 by up to 0.06 voxel
+            pd = torch.promote_types(args.dtype, torch.float32)
+            with torch.autocast(args.device.type, enabled=False):
+                axis, disc = self.anchor_map(probs.to(pd), args.to(pd))
+            out = self.factor(code, axis, disc) + out.to(pd)
+        return out
 
     def forward(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         """Occupancy logits of single blocks.
@@ -161,7 +360,7 @@ class NeuralExecutor(nn.Module):
             (M, N, N, N) logits.
         """
         self._check(tokens, args, ["M"])
-        return self.decode(self.encode(tokens, args))
+        return self._logits(tokens, args)
 
     def execute_program(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         """Occupancy probabilities of whole programs: every block drawn alone, merged by
@@ -178,14 +377,19 @@ class NeuralExecutor(nn.Module):
         self._check(tokens, args, ["B", "K"])
         B, K = args.shape[:2]
         tok = tokens.reshape(B * K, *tokens.shape[2:])
-        logits = self.decode(self.encode(tok, args.reshape(B * K, C.NUM_STEPS, C.MAX_ARGS)))
+        logits = self._logits(tok, args.reshape(B * K, C.NUM_STEPS, C.MAX_ARGS))
         N = self.cfg.grid
-        return torch.sigmoid(logits.float() if logits.dtype == torch.bfloat16 else logits) \
-            .view(B, K, N, N, N).amax(1)
+        if logits.dtype == torch.bfloat16:
+            logits = logits.float()
+        return torch.sigmoid(logits).view(B, K, N, N, N).amax(1)
 
 
-def executor_config_dict(model: NeuralExecutor) -> dict:
-    return model.cfg.to_dict()
+def _voxel_shuffle(x: torch.Tensor) -> torch.Tensor:
+    """(M, 8, n, n, n) phases -> (M, 1, 2n, 2n, 2n); phase ``4a + 2b + c`` fills the
+    voxels ``(2i + a, 2j + b, 2k + c)``."""
+    M, _, n = x.shape[:3]
+    x = x.reshape(M, 2, 2, 2, n, n, n).permute(0, 4, 1, 5, 2, 6, 3)  # (M, n, 2, n, 2, n, 2)
+    return x.reshape(M, 1, 2 * n, 2 * n, 2 * n)
 
 
-__all__ = ["NeuralExecutorConfig", "NeuralExecutor"]
+__all__ = ["NeuralExecutorConfig", "NeuralExecutor", "Anchors", "FactorHead", "voxel_centres"]

@@ -29,6 +29,7 @@ elevation raises it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -128,9 +129,13 @@ class Camera:
     def eye(self) -> np.ndarray:
         return np.asarray(self.target, np.float64) + self.distance * self.direction()
 
+    @cached_property
+    def _pose(self) -> np.ndarray:
+        return look_at(self.eye(), self.target)
+
     def pose_gl(self) -> np.ndarray:
         """Camera-to-world 4x4, OpenGL axes (what pyrender takes)."""
-        return look_at(self.eye(), self.target)
+        return self._pose.copy()
 
     def extrinsics(self) -> np.ndarray:
         """World-to-camera 4x4, OpenCV axes: ``x_cam = E[:3, :3] @ x_world + E[:3, 3]``."""
@@ -216,6 +221,15 @@ def view_rotation(camera: Camera) -> np.ndarray:
     return np.stack([y, z, x])
 
 
+@lru_cache(maxsize=4)
+def _centred_cells(n: int) -> np.ndarray:
+    """(n^3, 3) voxel centres relative to the grid centre, in C order."""
+    axis = np.arange(n, dtype=np.float64) + 0.5 - n / 2.0
+    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    cells.setflags(write=False)
+    return cells
+
+
 def rotate_voxels(voxels: Any, rotation: Any) -> np.ndarray:
     """Resample a cubic grid under a rotation about the grid centre (nearest voxel).
 
@@ -232,10 +246,7 @@ def rotate_voxels(voxels: Any, rotation: Any) -> np.ndarray:
     if not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
         raise ShapeError("rotation: expected an orthonormal 3x3 matrix")
     n = grid.shape[0]
-    c = n / 2.0
-    axis = np.arange(n, dtype=np.float64) + 0.5 - c
-    b = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
-    src = np.floor(b @ R + c).astype(np.int64)  # rows: R^T b
+    src = np.floor(_centred_cells(n) @ R + n / 2.0).astype(np.int64)  # rows: c + R^T b
     ok = np.all((src >= 0) & (src < n), axis=1)
     out = np.zeros(n ** 3, dtype=grid.dtype)
     out[ok] = grid[src[ok, 0], src[ok, 1], src[ok, 2]]

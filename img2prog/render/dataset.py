@@ -52,7 +52,7 @@ import numpy as np
 
 from img2prog.core import constants as C
 from img2prog.core.errors import Img2ProgError, InputError
-from img2prog.io.atomic import atomic_write_bytes, atomic_write_text
+from img2prog.io.atomic import atomic_write_bytes, atomic_write_text, ensure_folder
 
 __all__ = ["RenderSetConfig", "write_render_set", "render_program_views", "program_units",
            "shard_units", "parse_shard", "sample_files", "read_index", "contact_sheet",
@@ -225,7 +225,7 @@ def _write_program(root: Path, rel: str, program, meta: dict, canonical, views) 
     for v, view in enumerate(views):
         for m in MAPS:
             atomic_write_bytes(folder / f"v{v:02d}_{m}.png", _png(view[m]))
-    atomic_write_text(folder / "program.prog", format_program(program))
+    atomic_write_text(folder / "program.prog", format_program(program) + "\n")
     atomic_write_bytes(folder / "voxels.npy", _npy(canonical))
     atomic_write_bytes(folder / "view_voxels.npy", _npy(np.stack([v["view_voxels"] for v in views])))
     meta = dict(meta)
@@ -304,14 +304,15 @@ def _init_worker() -> None:
         pass
 
 
-def _worker_task(args) -> int:
+def _worker_task(args) -> tuple[int, float]:
     cfg, root, category, index = args
     if "renderer" not in _WORKER or _WORKER["renderer"].size != cfg.size:
         from img2prog.render.scene import ShapeRenderer
 
         _WORKER["renderer"] = ShapeRenderer(cfg.size)
+    t0 = time.process_time()
     _render_unit(_WORKER["renderer"], cfg, Path(root), category, index)
-    return cfg.views
+    return cfg.views, time.process_time() - t0
 
 
 def _probe_rendering() -> None:
@@ -323,15 +324,16 @@ def _probe_rendering() -> None:
 
 
 # ----------------------------------------------------------------- the set
-def _prepare_out(out: Path, cfg: RenderSetConfig) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder; choose another --out")
+def _out_folder(out: Path) -> Path:
+    """``out`` as a writable folder (made if missing), or a one-line error naming the fix."""
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{out}: cannot create folder ({e.strerror}); choose another --out") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise InputError(f"{out}: folder is not writable; choose another --out or fix its permissions")
+        return ensure_folder(out)
+    except InputError as e:
+        raise InputError(f"{e}; choose another --out") from None
+
+
+def _prepare_out(out: Path, cfg: RenderSetConfig) -> None:
+    _out_folder(out)
     want = {"format": "img2prog-rendered-set", "version": C.RENDER_FORMAT_VERSION, "config": cfg.to_dict(),
             "programs": cfg.programs, "samples": cfg.samples, "maps": list(MAPS),
             "depth_scale": C.RENDER_DEPTH_SCALE, "conventions": _CONVENTIONS}
@@ -399,7 +401,7 @@ def _write_index(out: Path, cfg: RenderSetConfig, shard: int, shards: int) -> Pa
 
 def write_render_set(out: str | os.PathLike, cfg: RenderSetConfig, *, shard: tuple[int, int] = (0, 1),
                      workers: int = 1, progress: bool = True,
-                     on_sample: Callable[[int], None] | None = None) -> dict:
+                     on_sample: Callable[[int, float], None] | None = None) -> dict:
     """Render (this shard of) a set into ``out``, resuming what a killed run left.
 
     Args:
@@ -408,7 +410,8 @@ def write_render_set(out: str | os.PathLike, cfg: RenderSetConfig, *, shard: tup
         shard: ``(I, K)``: render programs ``g`` with ``g % K == I``.
         workers: processes (``spawn``), one renderer each; 1 renders here.
         progress: a tqdm progress bar on stderr.
-        on_sample: called with the number of samples each time a program is done.
+        on_sample: called as ``on_sample(samples, cpu_seconds)`` each time a program is
+            done (its views, and the CPU time its worker spent on it).
 
     Returns:
         ``{"out", "index", "programs", "samples", "rendered", "skipped", "seconds"}`` for this shard.
@@ -436,23 +439,22 @@ def write_render_set(out: str | os.PathLike, cfg: RenderSetConfig, *, shard: tup
         bar = tqdm(total=len(units) * cfg.views, initial=done_samples, unit="sample", file=sys.stderr,
                    desc=f"render {i_shard}/{k_shards}" if k_shards > 1 else "render", dynamic_ncols=True)
 
-    def tick(n: int) -> None:
+    def tick(n: int, cpu: float) -> None:
         if bar is not None:
             bar.update(n)
         if on_sample is not None:
-            on_sample(n)
+            on_sample(n, cpu)
 
     try:
-        if todo:
-            _probe_rendering()
         if todo and (workers == 1 or len(todo) == 1):
             from img2prog.render.scene import ShapeRenderer
 
             renderer = ShapeRenderer(cfg.size)
             try:
                 for _, cat, i in todo:
+                    c0 = time.process_time()
                     _render_unit(renderer, cfg, root, cat, i)
-                    tick(cfg.views)
+                    tick(cfg.views, time.process_time() - c0)
             finally:
                 renderer.close()
         elif todo:
@@ -460,9 +462,10 @@ def write_render_set(out: str | os.PathLike, cfg: RenderSetConfig, *, shard: tup
 
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(int(workers), len(todo)), initializer=_init_worker) as pool:
+                _probe_rendering()  # while the workers start: a clean error before any task fails
                 tasks = [(cfg, str(root), cat, i) for _, cat, i in todo]
-                for n in pool.imap_unordered(_worker_task, tasks, chunksize=1):
-                    tick(n)
+                for n, cpu in pool.imap_unordered(_worker_task, tasks, chunksize=1):
+                    tick(n, cpu)
     finally:
         if bar is not None:
             bar.close()
@@ -483,16 +486,7 @@ def render_program_views(program, out: str | os.PathLike, *, views: int = 8, siz
     from img2prog.vis.voxels import render_grid, save_png
 
     cfg = RenderSetConfig(("chair",), 1, views, size, seed, jitter, tuple(backgrounds))  # validates
-    root = Path(out)
-    if root.exists() and not root.is_dir():
-        raise InputError(f"{root}: exists and is not a folder; choose another --out")
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{root}: cannot create folder ({e.strerror}); choose another --out") from None
-    if not os.access(root, os.W_OK | os.X_OK):
-        raise InputError(f"{root}: folder is not writable; choose another --out or fix its permissions")
-    _probe_rendering()
+    root = _out_folder(Path(out))
     renderer = ShapeRenderer(cfg.size)
     try:
         meta, canonical, rendered = _render_views(

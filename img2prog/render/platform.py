@@ -29,10 +29,16 @@ __all__ = ["RenderUnavailableError", "pyrender_module", "offscreen_renderer", "p
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
-INSTALL_HINT = ("install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 "
-                "(apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1) "
+INSTALL_HINT = ("install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 (Debian/Ubuntu: apt-get install -y) "
                 "or set PYOPENGL_PLATFORM=osmesa")
-"""The fix named by every 'cannot render' error."""
+"""The fix named by every 'cannot render' error (EGL, the default platform)."""
+
+OSMESA_HINT = ("install libosmesa6 (Debian/Ubuntu: apt-get install -y), or unset PYOPENGL_PLATFORM "
+               "to use EGL (install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1)")
+
+
+def _hint() -> str:
+    return OSMESA_HINT if platform_name() == "osmesa" else INSTALL_HINT
 
 
 class RenderUnavailableError(Img2ProgError):
@@ -70,7 +76,7 @@ def pyrender_module():
     except Exception as e:  # PyOpenGL raises assorted errors for a missing libEGL/libOSMesa
         raise RenderUnavailableError(
             f"OpenGL platform {platform_name()!r} cannot load ({type(e).__name__}: {_one_line(e)}); "
-            f"{INSTALL_HINT}") from None
+            f"{_hint()}") from None
     _PYRENDER = pyrender
     return pyrender
 
@@ -93,7 +99,7 @@ def offscreen_renderer(width: int, height: int):
     except Exception as e:
         raise RenderUnavailableError(
             f"cannot start offscreen rendering with PYOPENGL_PLATFORM={platform_name()} "
-            f"({type(e).__name__}: {_one_line(e)}); {INSTALL_HINT}") from None
+            f"({type(e).__name__}: {_one_line(e)}); {_hint()}") from None
     inner = renderer._renderer
     inner._program_cache = NormalShaderCache(inner._program_cache)
     return renderer

@@ -361,9 +361,21 @@ def decode_normals(png: np.ndarray, mask: np.ndarray | None = None) -> np.ndarra
 
 
 # ------------------------------------------------------------------ geometry
+_GROW = 5e-5
+"""World units (1/640 voxel) by which the k-th part (k = 0, 1, ...) is grown by (k + 1) times."""
+
+
 def shape_parts(rows: Any) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """Triangles of a program's unrolled rows, grouped by semantic part, in world
     coordinates: ``[(semantic, triangles (F, 3, 3) float32, face normals (F, 3) float32)]``.
+
+    Parts that touch share coplanar faces, which would z-fight in the depth test
+    (speckles of two colours).  So the k-th part is grown about its bounding-box
+    centre by ``(k + 1) * 5e-5`` world units per side (1/640 voxel, about 100 x the
+    depth buffer's resolution; at most a few hundredths of a pixel): at a shared face
+    the later part wins, everywhere, and touching parts overlap instead of leaving
+    cracks.  (A boolean union would merge coplanar faces across parts and lose which
+    part a triangle belongs to.)
 
     Raises:
         ShapeError: the program draws nothing.
@@ -374,6 +386,13 @@ def shape_parts(rows: Any) -> list[tuple[str, np.ndarray, np.ndarray]]:
     if len(mesh.faces) == 0:
         raise ShapeError("the program draws nothing: no mesh to render")
     tri = voxel_to_world(np.asarray(mesh.vertices)[np.asarray(mesh.faces)])
+    part_rows = np.asarray(mesh.metadata["part_rows"])
+    for rank, row in enumerate(np.unique(part_rows)):
+        sel = part_rows == row
+        pts = tri[sel].reshape(-1, 3)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-9)
+        tri[sel] = centre + (tri[sel] - centre) * (1.0 + (rank + 1) * _GROW / half)
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(normals, axis=1)
     keep = length > 1e-12
@@ -443,15 +462,18 @@ class ShapeRenderer:
         self.bounds = _bounds(parts)
 
     def _set_lights(self, lighting: Lighting) -> None:
-        for node in self._light_nodes:
-            self.scene.remove_node(node)
-        self._light_nodes = []
+        """Reuse the light nodes (add or remove only when the count changes)."""
+        while len(self._light_nodes) > len(lighting.lights):
+            self.scene.remove_node(self._light_nodes.pop())
+        while len(self._light_nodes) < len(lighting.lights):
+            self._light_nodes.append(self.scene.add(self._pr.DirectionalLight(), pose=np.eye(4)))
         self.scene.ambient_light = np.asarray(lighting.ambient, np.float64)
-        for li in lighting.lights:
+        for node, li in zip(self._light_nodes, lighting.lights):
             d = np.asarray(li.direction, np.float64)
             pose = look_at(-d, np.zeros(3), up=(0.0, 1.0, 0.0) if abs(d[0]) > 0.99 else (1.0, 0.0, 0.0))
-            light = self._pr.DirectionalLight(color=np.asarray(li.color), intensity=li.intensity)
-            self._light_nodes.append(self.scene.add(light, pose=pose))
+            node.light.color = np.asarray(li.color, np.float64)
+            node.light.intensity = float(li.intensity)
+            self.scene.set_pose(node, pose)
 
     def render(self, camera: Camera, lighting: Lighting | None = None):
         """Render one view of the current shape.

@@ -2,7 +2,6 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 
@@ -10,7 +9,7 @@ from img2prog.core.errors import CheckpointError, ShapeError
 from img2prog.data.programs import sample_blocks
 from img2prog.executor import execute
 from img2prog.losses.program import generator_loss
-from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
+from img2prog.models.generator import GeneratorConfig, ProgramGenerator, teacher_canvases
 from img2prog.training.checkpoint import load_checkpoint, save_checkpoint
 from img2prog.training.generator import PRESETS, train_generator
 

@@ -1,0 +1,169 @@
+"""The rendering subcommands of ``img2prog``: ``render-dataset``, ``render``, ``contact-sheet``,
+and :func:`bench_render` for ``img2prog bench render``.
+
+Wire them with ``add_parsers(sub)`` on the main parser's subparsers; every command
+returns 0 and raises :class:`~img2prog.core.errors.Img2ProgError` subclasses for
+user errors (the main CLI prints them as one line, exit code 2).
+"""
+from __future__ import annotations
+
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from img2prog.core import constants as C
+from img2prog.core.errors import Img2ProgError, InputError
+
+__all__ = ["add_parsers", "cmd_render_dataset", "cmd_render", "cmd_contact_sheet", "bench_render",
+           "parse_categories"]
+
+
+def parse_categories(text: str) -> tuple[str, ...]:
+    """``"chair,table"`` (or ``"all"``) -> ``("chair", "table")``; unknown names are an error."""
+    from img2prog.data.sampling import CATEGORIES
+
+    if str(text).strip() == "all":
+        return CATEGORIES
+    cats = tuple(c.strip() for c in str(text).split(",") if c.strip())
+    if not cats:
+        raise Img2ProgError(f"--categories: expected a comma list of {', '.join(CATEGORIES)} (or all)")
+    for c in cats:
+        if c not in CATEGORIES:
+            raise Img2ProgError(f"unknown category {c!r}: expected one of {', '.join(CATEGORIES)} (or all)")
+    return cats
+
+
+def cmd_render_dataset(a) -> int:
+    from img2prog.render.dataset import RenderSetConfig, parse_shard, write_render_set
+
+    cfg = RenderSetConfig(parse_categories(a.categories), a.count, a.views, a.size, a.seed, a.jitter)
+    shard = parse_shard(a.shard)
+    res = write_render_set(a.out, cfg, shard=shard, workers=a.workers, progress=not a.quiet)
+    part = f" (shard {shard[0]}/{shard[1]})" if shard[1] > 1 else ""
+    print(f"{a.out}: {res['samples']} samples{part} = {res['programs']} programs x {cfg.views} views of "
+          f"{','.join(cfg.categories)} at {cfg.size}x{cfg.size}, seed {cfg.seed}; "
+          f"{res['rendered']} rendered, {res['skipped']} already there; index {res['index']}")
+    return 0
+
+
+def cmd_render(a) -> int:
+    from img2prog.io.programs import load_programs
+    from img2prog.render.dataset import render_program_views
+
+    items = load_programs(a.program)
+    if not 0 <= a.index < len(items):
+        raise InputError(f"{a.program}: --index {a.index} out of range (the file holds {len(items)} program(s))")
+    res = render_program_views(items[a.index][0], a.out, views=a.views, size=a.size, seed=a.seed,
+                               jitter=a.jitter)
+    print(f"rendered {res['views']} view(s) of {a.program} -> {res['out']}/ (look at {res['sheet']})")
+    return 0
+
+
+def cmd_contact_sheet(a) -> int:
+    from img2prog.render.dataset import contact_sheet
+    from img2prog.vis.voxels import save_png
+
+    png = Path(a.png) if a.png else Path(a.dataset) / "contact_sheet.png"
+    save_png(png, contact_sheet(a.dataset, samples=a.samples, seed=a.seed, tile=a.tile))
+    print(f"wrote {png} ({a.samples} samples: RGB | depth | normals | mask)")
+    return 0
+
+
+def bench_render(*, programs: int = 200, views: int = 5, size: int = C.RENDER_SIZE, workers: int = 2,
+                 seed: int = 0, categories=("chair", "table"), out: str | None = None) -> dict:
+    """Samples/s of ``render-dataset`` with all four maps (RGB, depth, normals, mask) and
+    the voxels, files written included (into a temporary folder unless ``out``).
+
+    ``programs`` are split evenly over ``categories``; ``samples_per_s`` is the steady
+    wall-clock rate after the first program is done (worker start-up excluded),
+    ``overall_per_s`` counts everything from the call on; ``samples_per_cpu_s`` is
+    samples per CPU-second of all processes, start-up included, and
+    ``steady_samples_per_cpu_s`` the same after start-up, from the workers' own CPU
+    time (what one free core does: other load on a shared machine changes it little).
+    """
+    from img2prog.render.dataset import RenderSetConfig, write_render_set
+
+    cats = parse_categories(",".join(categories)) if not isinstance(categories, str) else parse_categories(categories)
+    per_cat = max(1, -(-int(programs) // len(cats)))
+    cfg = RenderSetConfig(cats, per_cat, views, size, seed)
+    stamps: list[tuple[float, int, float]] = []
+
+    def on_sample(n: int, cpu: float) -> None:
+        stamps.append((time.perf_counter(), n, cpu))
+
+    cpu0 = _cpu_seconds()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="img2prog-bench-render-") as tmp:
+        res = write_render_set(out or tmp, cfg, workers=workers, progress=False, on_sample=on_sample)
+        total = time.perf_counter() - t0  # before the temporary folder is removed
+        cpu = _cpu_seconds() - cpu0
+    if res["rendered"] == 0:
+        raise InputError(f"{out}: already holds this set, nothing was rendered; use an empty --out")
+    first_t = stamps[0][0]
+    later = sum(n for _, n, _ in stamps[1:])
+    steady_cpu = sum(c for _, _, c in stamps[1:])
+    steady = later / (stamps[-1][0] - first_t) if len(stamps) > 1 and stamps[-1][0] > first_t else float("nan")
+    return {
+        "what": "render-dataset: RGB + depth + normals + mask PNGs, voxels, meta",
+        "size": size, "views": views, "programs": cfg.programs, "samples": res["samples"],
+        "workers": workers, "samples_per_s": round(steady, 1),
+        "overall_per_s": round(res["samples"] / total, 1), "seconds": round(total, 2),
+        "samples_per_cpu_s": round(res["samples"] / cpu, 1) if cpu > 0 else None,
+        "steady_samples_per_cpu_s": round(later / steady_cpu, 1) if steady_cpu > 0 else None,
+        "cpu": platform.processor() or platform.machine(), "cores": _cores(),
+    }
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and its finished children (the workers)."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _cores() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def add_parsers(sub) -> None:
+    """Add ``render-dataset``, ``render`` and ``contact-sheet`` to the ``img2prog`` subparsers."""
+    r = sub.add_parser("render-dataset",
+                       help="render template programs into a training set (RGB, depth, normals, mask, voxels)",
+                       description="Sharded, resumable, deterministic. A sample is one view of one "
+                                   "program: the set holds count x categories x views samples.")
+    r.add_argument("--categories", default="chair,table", help="comma list, or all (default chair,table)")
+    r.add_argument("--count", type=int, required=True, help="programs per category")
+    r.add_argument("--views", type=int, default=5, help="views per program (default 5)")
+    r.add_argument("--size", type=int, default=C.RENDER_SIZE, help=f"picture side (default {C.RENDER_SIZE})")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", required=True, type=Path, help="set folder (made if missing; rerun to resume)")
+    r.add_argument("--workers", type=int, default=1, help="processes, one renderer each (default 1)")
+    r.add_argument("--shard", default="0/1", help="I/K: render only programs g with g %% K == I (default 0/1)")
+    r.add_argument("--jitter", action="store_true", help="bake mild blur/noise/colour jitter into the RGB")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(run=cmd_render_dataset)
+
+    o = sub.add_parser("render", help="render views of one program for a person to look at (+ sheet.png)")
+    o.add_argument("program", help=".prog, .jsonl or label .npy")
+    o.add_argument("--out", required=True, type=Path)
+    o.add_argument("--index", type=int, default=0, help="which program of a multi-program file (default 0)")
+    o.add_argument("--views", type=int, default=8)
+    o.add_argument("--size", type=int, default=256)
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--jitter", action="store_true")
+    o.set_defaults(run=cmd_render)
+
+    s = sub.add_parser("contact-sheet", help="picture of a rendered set: RGB | depth | normals | mask rows")
+    s.add_argument("dataset", type=Path, help="a render-dataset folder")
+    s.add_argument("--png", type=Path, help="output picture (default DATASET/contact_sheet.png)")
+    s.add_argument("--samples", type=int, default=8)
+    s.add_argument("--seed", type=int, default=0, help="which samples (drawn at random)")
+    s.add_argument("--tile", type=int, help="resize each map to this side")
+    s.set_defaults(run=cmd_contact_sheet)

@@ -1,0 +1,240 @@
+"""Training and evaluation of the neural program executor on single template blocks.
+
+Made for CPUs, like the generator's trainer: blocks are drawn on the fly (never the
+same batch twice), targets come from one batched symbolic-executor pass, inputs are
+noised as the reference's (soft one-hot tokens, arguments +-0.3), the network runs in
+bf16 autocast with channels_last_3d, and the loss is the reference's 2-class NLL with
+weights [1 empty, 5 occupied] (:func:`img2prog.losses.program.weighted_voxel_bce`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from img2prog.data.blocks import DEFAULT_MIX
+from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
+
+
+@dataclass
+class ExecutorTrainConfig:
+    """How to train a neural executor; saved next to every checkpoint."""
+
+    model: NeuralExecutorConfig = field(default_factory=NeuralExecutorConfig)
+    steps: int = 9_000
+    batch: int = 64
+    lr: float = 1e-3
+    lr_final: float = 2e-5
+    warmup: int = 200
+    weight_decay: float = 0.0
+    categories: dict = field(default_factory=lambda: dict(DEFAULT_MIX))
+    empty_share: float = 0.1
+    per_program: int = 4  # blocks taken from each sampled program (sampling is the costly part)
+    jitter: float = 0.2  # share of training blocks moved by up to +-2 voxels per axis
+    pos_weight: float = 5.0
+    seed: int = 0
+    eval_seed: int = 1_000_003
+    eval_every: int = 1000
+    eval_count: int = 2000
+    ckpt_every: int = 200
+    bf16: bool = True
+    clip: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ExecutorTrainConfig":
+        d = dict(d)
+        d["model"] = NeuralExecutorConfig.from_dict(d["model"])
+        return cls(**d)
+
+
+PRESETS = {
+    "default": ExecutorTrainConfig(),
+    # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
+    "tiny": ExecutorTrainConfig(model=NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4)),
+                                steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
+}
+
+
+def _lr(cfg: ExecutorTrainConfig, step: int) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * t))
+
+
+def training_batch(cfg: ExecutorTrainConfig, step: int, *, rank: int = 0, device=None):
+    """Batch ``step`` of a run: ``(probs (M, 3, 22), args (M, 3, 7), target (M, N, N, N) bool)``;
+    deterministic in ``(cfg.seed, rank, step)``."""
+    from img2prog.data.blocks import noisy_inputs, sample_training_blocks
+    from img2prog.executor.symbolic import execute
+
+    key = [cfg.seed, rank, step]
+    blocks = sample_training_blocks(cfg.batch, key, mix=cfg.categories, empty_share=cfg.empty_share,
+                                    per_program=cfg.per_program, jitter=cfg.jitter)
+    g = torch.Generator()
+    g.manual_seed(int(np.random.default_rng(key + [2]).integers(0, 2 ** 62)))
+    probs, args = noisy_inputs(blocks, g)
+    bt = torch.from_numpy(blocks).to(device)
+    target = execute(bt[:, None], size=cfg.model.grid)
+    return probs.to(device), args.to(device), target
+
+
+@torch.no_grad()
+def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = 1_000_003, empty_share: float = 0.1,
+                      categories: dict | None = None, batch: int = 256, device=None,
+                      progress: bool = False) -> dict:
+    """IoU (threshold 0.5 on the sigmoid) against the symbolic executor on ``count``
+    held-out blocks with CLEAN inputs (one-hot tokens, exact arguments).
+
+    Blocks come from :func:`img2prog.data.blocks.sample_training_blocks` (``seed``,
+    one block per program).  IoU is per block, then averaged; an empty block scores 1
+    when the prediction is empty too, else 0.
+
+    Returns:
+        ``{"single": {"iou", "blocks"}, "compound": {...}, "empty": {..., "voxels"}, "all": {...}}``;
+        ``all`` covers the non-empty blocks and ``empty`` adds the mean number of voxels
+        drawn for an empty block.
+    """
+    from tqdm import tqdm
+
+    from img2prog.data.blocks import block_kind_names, clean_inputs, sample_training_blocks
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import iou_batch
+
+    device = torch.device(device or next(model.parameters()).device)
+    was = model.training
+    model.eval()
+    N = model.cfg.grid
+    blocks = sample_training_blocks(count, seed, mix=categories or DEFAULT_MIX, empty_share=empty_share)
+    names = block_kind_names(blocks)
+    ious = torch.zeros(count)
+    drawn = torch.zeros(count)
+    for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
+        b = torch.from_numpy(blocks[s:s + batch]).to(device)
+        tok, args = clean_inputs(b)
+        pred = model(tok, args).float().sigmoid() >= 0.5
+        target = execute(b[:, None], size=N)
+        ious[s:s + len(b)] = iou_batch(target, pred).cpu()
+        drawn[s:s + len(b)] = pred.flatten(1).sum(1).float().cpu()
+    model.train(was)
+    out = {}
+    for key, sel in (("single", names == "single"), ("compound", names == "compound"), ("empty", names == "empty"),
+                     ("all", (names == "single") | (names == "compound"))):
+        sel = torch.from_numpy(sel)
+        n = int(sel.sum())
+        out[key] = {"iou": float(ious[sel].mean()) if n else None, "blocks": n}
+        if key == "empty":
+            out[key]["voxels"] = float(drawn[sel].mean()) if n else None
+    return out
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.4f}"
+
+
+def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = False, device=None,
+                   progress: bool = True, log=print) -> dict:
+    """Train (or resume) a neural executor; writes ``last.pt``, ``best.pt`` (kind
+    ``"executor"``), ``config.json`` and ``log.jsonl`` into ``out``.  Runs under
+    ``torchrun`` as DDP (one data stream per rank)."""
+    from tqdm import tqdm
+
+    from img2prog.core.errors import CheckpointError
+    from img2prog.io.atomic import atomic_write_text
+    from img2prog.losses.program import weighted_voxel_bce
+    from img2prog.training.checkpoint import load_checkpoint, load_state, save_checkpoint
+    from img2prog.training.distributed import init_distributed, shutdown
+
+    info = init_distributed(device)
+    dev = info.device
+    out = Path(out)
+    torch.manual_seed(cfg.seed)
+    model = NeuralExecutor(cfg.model).to(dev)  # its convolutions are channels_last_3d
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, best, history = 0, -1.0, []
+    if resume and (out / "last.pt").exists():
+        ck = load_checkpoint(out / "last.pt", kind="executor")
+        saved = ExecutorTrainConfig.from_dict(ck["config"])
+        if saved.model != cfg.model:
+            raise CheckpointError(f"{out / 'last.pt'}: was trained with another architecture; use a new --out")
+        load_state(model, ck["model"], path=out / "last.pt")
+        opt.load_state_dict(ck["optim"])
+        start, best = int(ck["step"]), float(ck.get("best", -1.0))
+        log(f"resumed from {out / 'last.pt'} at step {start}")
+    ddp = model
+    if info.world > 1:
+        ddp = torch.nn.parallel.DistributedDataParallel(model)
+    if info.main:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1) + "\n")
+    bar = tqdm(total=cfg.steps, initial=start, desc="train executor", disable=not (progress and info.main),
+               dynamic_ncols=True)
+    t0, seen, metrics, run = time.time(), 0, {}, None
+    model.train()
+    for step in range(start, cfg.steps):
+        for g in opt.param_groups:
+            g["lr"] = _lr(cfg, step)
+        probs, args, target = training_batch(cfg, step, rank=info.rank, device=dev)
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            logits = ddp(probs, args)
+        loss = weighted_voxel_bce(logits.float(), target, pos_weight=cfg.pos_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
+        opt.step()
+        seen += cfg.batch * info.world
+        lv = float(loss.detach())
+        run = lv if run is None else 0.98 * run + 0.02 * lv
+        bar.update(1)
+        bar.set_postfix(loss=f"{run:.4f}", lr=f"{_lr(cfg, step):.1e}")
+        last = step + 1 == cfg.steps
+        if info.main and ((step + 1) % cfg.eval_every == 0 or last):
+            metrics = evaluate_executor(model, count=cfg.eval_count, seed=cfg.eval_seed,
+                                        empty_share=cfg.empty_share, categories=cfg.categories, device=dev)
+            metrics["step"] = step + 1
+            metrics["loss"] = run
+            metrics["hours"] = (time.time() - t0) / 3600
+            metrics["samples_per_s"] = seen / max(time.time() - t0, 1e-9)
+            history.append(metrics)
+            with open(out / "log.jsonl", "a") as f:
+                f.write(json.dumps(metrics) + "\n")
+            log(f"step {step + 1}: loss {run:.4f} IoU " + " ".join(
+                f"{k} {_fmt(metrics[k]['iou'])}" for k in ("single", "compound", "all", "empty"))
+                + f" ({metrics['samples_per_s']:.0f} samples/s)")
+            score = metrics["all"]["iou"]
+            if score is not None and score > best:
+                best = score
+                save_checkpoint(out / "best.pt", kind="executor", model=model.state_dict(),
+                                config=cfg.to_dict(), metrics=metrics, extra={"step": step + 1})
+        if info.main and ((step + 1) % cfg.ckpt_every == 0 or last):
+            save_checkpoint(out / "last.pt", kind="executor", model=model.state_dict(), config=cfg.to_dict(),
+                            metrics=metrics, extra={"step": step + 1, "optim": opt.state_dict(), "best": best})
+    bar.close()
+    shutdown(info)
+    return {"steps": cfg.steps, "samples_per_s": seen / max(time.time() - t0, 1e-9), "loss": run,
+            "metrics": metrics}
+
+
+def load_executor(path: str | Path, *, device=None) -> NeuralExecutor:
+    """A trained executor from a checkpoint (``best.pt`` / ``last.pt``), in eval mode."""
+    from img2prog.training.checkpoint import load_checkpoint, load_state
+
+    from img2prog.core.errors import CheckpointError
+
+    ck = load_checkpoint(path, kind="executor")
+    conf = ck.get("config")
+    try:  # a training config (train_executor) or a bare model config
+        mcfg = ExecutorTrainConfig.from_dict(conf).model if "model" in conf else NeuralExecutorConfig.from_dict(conf)
+        model = NeuralExecutor(mcfg)
+    except (TypeError, KeyError, ValueError) as e:
+        raise CheckpointError(f"{path}: its config does not describe a neural executor ({e})") from None
+    load_state(model, ck["model"], path=path)
+    return model.to(device or "cpu").eval()

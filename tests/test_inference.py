@@ -1,0 +1,75 @@
+"""`img2prog infer` end to end with a tiny trained generator, and its bad inputs."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from img2prog.inference import find_shapes, infer_folder, shipped_weights
+from img2prog.training.generator import PRESETS, train_generator
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen")
+    train_generator(PRESETS["tiny"], out, progress=False, log=lambda *_: None)
+    return out / "last.pt"
+
+
+def test_infer_folder_writes_everything(tmp_path, tiny_weights, pix3d_root):
+    from img2prog.data.shards import SampleSetConfig, write_sample_set
+
+    src = tmp_path / "shapes"
+    write_sample_set(src, SampleSetConfig("table", seed=0, count=3), progress=False)
+    mat = pix3d_root / "model" / "bed" / "IKEA_MALM_2" / "voxel.mat"
+    (src / "bed.mat").write_bytes(mat.read_bytes())
+    rows = infer_folder(src, tmp_path / "out", weights=tiny_weights, progress=False)
+    names = sorted(r["name"] for r in rows)
+    assert names == ["bed", "voxels-00000_0000", "voxels-00000_0001", "voxels-00000_0002"]
+    for n in names:
+        for ext in (".prog", ".npz", ".png"):
+            assert (tmp_path / "out" / f"{n}{ext}").is_file()
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert set(m["shapes"][0]) == {"name", "iou", "chamfer", "emd", "stable", "connected"}
+    assert len((tmp_path / "out" / "programs.jsonl").read_text().splitlines()) == 4
+
+
+def test_find_shapes_errors(tmp_path):
+    from img2prog.core.errors import InputError
+
+    with pytest.raises(InputError, match="no such file or folder"):
+        find_shapes(tmp_path / "nothing")
+    with pytest.raises(InputError, match="no shape files"):
+        find_shapes(tmp_path)
+
+
+@pytest.mark.parametrize("setup, message", [
+    ("missing", "no such file or folder"),
+    ("corrupt", "not a readable checkpoint"),
+])
+def test_infer_bad_input_one_line(tmp_path, setup, message):
+    shape = tmp_path / "s.npy"
+    np.save(shape, np.zeros((32, 32, 32), bool))
+    weights = tmp_path / "w.pt"
+    weights.write_bytes(b"\x00garbage")
+    src = tmp_path / "none" if setup == "missing" else shape
+    r = subprocess.run([sys.executable, "-m", "img2prog.cli.main", "infer", str(src), "--out", str(tmp_path / "o"),
+                        "--weights", str(weights)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
+
+
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_infers_a_template_shape():
+    import torch
+
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+    from img2prog.metrics.shape import iou_batch
+
+    model = load_generator()
+    blocks, _ = sample_blocks({"chair": 1, "table": 1}, 8, [424242])
+    target = execute(torch.from_numpy(blocks))
+    pred = execute(model.infer(target.unsqueeze(1).float())["blocks"])
+    assert float(iou_batch(target, pred).mean()) >= 0.9
