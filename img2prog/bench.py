@@ -1,6 +1,7 @@
 """Benchmarks: the speed figures of the README come from here (``img2prog bench ...``)."""
 from __future__ import annotations
 
+import os
 import platform
 import time
 
@@ -41,7 +42,8 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
             torch.cuda.synchronize()
 
     out = {"programs": count, "grid": size, "device": str(device), "threads": torch.get_num_threads(),
-           "cpu": platform.processor() or platform.machine(), "torch": torch.__version__, "shapes_per_s": {}}
+           "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
+           "load_average_before": round(os.getloadavg()[0], 2), "shapes_per_s": {}}
     for bs in batch_sizes:
         def run_blocks():
             for s in range(0, count, bs):
@@ -55,4 +57,5 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
 
         out["shapes_per_s"][f"blocks_batch_{bs}"] = round(_rate(run_blocks, count, seconds))
         out["shapes_per_s"][f"programs_batch_{bs}"] = round(_rate(run_objects, count, seconds))
+    out["load_average_after"] = round(os.getloadavg()[0], 2)  # other work on the cores skews the figures
     return out

@@ -149,4 +149,4 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
     return {"batch": batch, "shapes": count, "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
-            "threads": torch.get_num_threads()}
+            "threads": torch.get_num_threads(), "load_average": round(os.getloadavg()[0], 2)}

@@ -113,17 +113,21 @@ class Anchors(nn.Module):
     radius), all in program units.
     """
 
+    W_SCALE, B_SCALE = 8.0, 32.0
+    """The maps are stored divided by these, so that Adam (whose steps are about ``lr`` in
+    parameter units) moves positions by voxels, not hundredths of one, per 1000 steps."""
+
     def __init__(self, anchors: int, discs: int):
         super().__init__()
         self.ka, self.kd = anchors, discs
         out = 3 * anchors + 3 * discs
-        self.W = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out, C.MAX_ARGS) * 0.15)
-        self.b = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out) * 3.0)
+        self.W = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out, C.MAX_ARGS) * (0.15 / self.W_SCALE))
+        self.b = nn.Parameter(torch.randn(C.NUM_STEPS, C.VOCAB_SIZE, out) * (3.0 / self.B_SCALE))
 
     def forward(self, probs: torch.Tensor, args: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(M, 3, 22) probabilities, (M, 3, 7) args -> axis positions (M, 3, anchors) and
         discs (M, discs, 3)."""
-        W, b = self.W.to(probs.dtype), self.b.to(probs.dtype)
+        W, b = self.W.to(probs.dtype) * self.W_SCALE, self.b.to(probs.dtype) * self.B_SCALE
         mix = torch.einsum("mst,stkj->mskj", probs, W)  # (M, 3, K, 7)
         theta = torch.einsum("mskj,msj->mk", mix, args) + torch.einsum("mst,stk->mk", probs, b)
         M = theta.shape[0]
@@ -141,6 +145,8 @@ class FactorHead(nn.Module):
     features), each evaluated on N or N^2 points only.
     """
 
+    KAPPA_SCALE = 4.0
+
     def __init__(self, code: int, grid: int, hidden: int, anchors: int, discs: int, axes=(0, 2),
                  freqs=(1, 2, 4, 8)):
         super().__init__()
@@ -151,8 +157,9 @@ class FactorHead(nn.Module):
         P, H, K, R = self.pe.shape[1], hidden, anchors, len(axes)
         self.H, self.kd, self.axes = H, discs, tuple(axes)
         self.planes = [tuple(a for a in range(3) if a != r) for r in self.axes]
-        self.log_kappa = nn.Parameter(torch.full((3, K), math.log(3.0)))
-        self.log_kappa_disc = nn.Parameter(torch.full((max(discs, 1),), math.log(3.0)))
+        # step sharpness kappa = exp(KAPPA_SCALE * param), likewise scaled for Adam
+        self.log_kappa = nn.Parameter(torch.full((3, K), math.log(3.0) / self.KAPPA_SCALE))
+        self.log_kappa_disc = nn.Parameter(torch.full((max(discs, 1),), math.log(3.0) / self.KAPPA_SCALE))
 
         def table(*shape):
             return nn.Parameter(torch.randn(*shape) / math.sqrt(shape[-2]))
@@ -184,12 +191,12 @@ class FactorHead(nn.Module):
         pd = torch.promote_types(axis.dtype, torch.float32)
         xp, axis, disc = self.x.to(pd), axis.to(pd), disc.to(pd)
         with torch.autocast(code.device.type, enabled=False):
-            kappa = self.log_kappa.exp().to(pd)
+            kappa = (self.log_kappa.to(pd) * self.KAPPA_SCALE).exp()
             steps = torch.sigmoid(kappa[None, :, None, :] * (xp[None, None, :, None] - axis[:, :, None, :]))
             if self.kd and 0 in self.axes:
                 d2 = (xp[None, None, :, None] - disc[:, :, None, None, 0]) ** 2 \
                     + (xp[None, None, None, :] - disc[:, :, None, None, 1]) ** 2  # (M, D, N, N)
-                kd = self.log_kappa_disc.exp().to(pd)[None, :, None, None]
+                kd = (self.log_kappa_disc.to(pd) * self.KAPPA_SCALE).exp()[None, :, None, None]
                 inside = torch.sigmoid(kd * (disc[:, :, None, None, 2].abs() - torch.sqrt(d2 + 0.25)))
         steps = steps.to(dt)  # (M, 3, N, K)
         # profiles a_r(x_r): (M, R, N)
@@ -216,7 +223,7 @@ class FactorHead(nn.Module):
         g = F.relu(torch.einsum("mrsth,rhk->mrstk", F.relu(g), self.plane_mid.to(dt))
                    + self.plane_code2(code).view(M, R, 1, 1, H))
         b = torch.einsum("mrsth,rh->mrst", g, self.plane_out.to(dt)) + self.plane_bias.to(dt)[:, None, None]
-        a, b = a.float(), b.float()
+        a, b = a.to(pd), b.to(pd)  # the N^3 merge in float32 (or better)
         view = {0: (slice(None), None, None), 1: (None, slice(None), None), 2: (None, None, slice(None))}
         terms = []
         for i, r in enumerate(self.axes):

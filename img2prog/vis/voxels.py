@@ -220,7 +220,8 @@ def render_voxels(
 
     img = np.empty((big, big, 3), dtype=np.uint8)
     img[:] = np.rint(bg).astype(np.uint8)
-    floor_a0 = lo[0]
+    # the floor goes under the shape (templates and real shapes are centred in the grid)
+    floor_a0 = float(filled[:, 0].min()) if len(filled) else lo[0]
 
     if floor and fit == "grid":
         quad = np.array([[floor_a0, 0, 0], [floor_a0, occ.shape[1], 0],
