@@ -202,5 +202,5 @@ def noisy_inputs(blocks, rng, *, confidence: tuple[float, float] = TOKEN_CONFIDE
     return probs.to(b.device), args.to(b.device)
 
 
-__all__ = ["DEFAULT_MIX", "sample_training_blocks", "is_compound", "block_kind_names", "noisy_inputs",
-           "clean_inputs"]
+__all__ = ["DEFAULT_MIX", "block_kind_names", "clean_inputs", "is_compound", "noisy_inputs",
+           "sample_training_blocks"]

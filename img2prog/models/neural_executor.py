@@ -158,8 +158,8 @@ class FactorHead(nn.Module):
         self.H, self.kd, self.axes = H, discs, tuple(axes)
         self.planes = [tuple(a for a in range(3) if a != r) for r in self.axes]
         # step sharpness kappa = exp(KAPPA_SCALE * param), likewise scaled for Adam
-        self.log_kappa = nn.Parameter(torch.full((3, K), math.log(3.0) / self.KAPPA_SCALE))
-        self.log_kappa_disc = nn.Parameter(torch.full((max(discs, 1),), math.log(3.0) / self.KAPPA_SCALE))
+        self.log_kappa = nn.Parameter(torch.full((3, K), math.log(5.0) / self.KAPPA_SCALE))
+        self.log_kappa_disc = nn.Parameter(torch.full((max(discs, 1),), math.log(5.0) / self.KAPPA_SCALE))
 
         def table(*shape):
             return nn.Parameter(torch.randn(*shape) / math.sqrt(shape[-2]))
@@ -227,11 +227,8 @@ class FactorHead(nn.Module):
         view = {0: (slice(None), None, None), 1: (None, slice(None), None), 2: (None, None, slice(None))}
         terms = []
         for i, r in enumerate(self.axes):
-            s_, t_ = self.planes[i]
-            bi = b[:, i]
-            # B_r over (s, t) -> broadcast along r
-            bi = bi.unsqueeze(1 + r)
-            terms.append(a[:, i][(slice(None), *view[r])] + bi)
+            # a_r along axis r, B_r over (s, t) broadcast along r
+            terms.append(a[:, i][(slice(None), *view[r])] + b[:, i].unsqueeze(1 + r))
         if len(terms) == 1:
             return terms[0]
         if len(terms) == 2:  # logsumexp(x, y) = y + softplus(x - y): fewer passes over N^3
@@ -399,4 +396,4 @@ def _voxel_shuffle(x: torch.Tensor) -> torch.Tensor:
     return x.reshape(M, 1, 2 * n, 2 * n, 2 * n)
 
 
-__all__ = ["NeuralExecutorConfig", "NeuralExecutor", "Anchors", "FactorHead", "voxel_centres"]
+__all__ = ["Anchors", "FactorHead", "NeuralExecutor", "NeuralExecutorConfig", "voxel_centres"]

@@ -26,7 +26,7 @@ class ExecutorTrainConfig:
     """How to train a neural executor; saved next to every checkpoint."""
 
     model: NeuralExecutorConfig = field(default_factory=NeuralExecutorConfig)
-    steps: int = 9_000
+    steps: int = 8_000  # about 40 min at 1 thread (215 samples/s measured, the other core busy)
     batch: int = 64
     lr: float = 1e-3
     lr_final: float = 2e-5
@@ -58,7 +58,8 @@ class ExecutorTrainConfig:
 PRESETS = {
     "default": ExecutorTrainConfig(),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
-    "tiny": ExecutorTrainConfig(model=NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4)),
+    "tiny": ExecutorTrainConfig(model=NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4),
+                                                           factor_hidden=8, anchors=4, disc_anchors=2),
                                 steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
 }
 
@@ -95,13 +96,15 @@ def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = 1
     held-out blocks with CLEAN inputs (one-hot tokens, exact arguments).
 
     Blocks come from :func:`img2prog.data.blocks.sample_training_blocks` (``seed``,
-    one block per program).  IoU is per block, then averaged; an empty block scores 1
-    when the prediction is empty too, else 0.
+    one block per program).  ``iou`` is per block, then averaged (small parts weigh as
+    much as large ones); an empty block scores 1 when the prediction is empty too, else
+    0.  ``pooled_iou`` is total intersection over total union of the group (large parts
+    weigh more).
 
     Returns:
-        ``{"single": {"iou", "blocks"}, "compound": {...}, "empty": {..., "voxels"}, "all": {...}}``;
-        ``all`` covers the non-empty blocks and ``empty`` adds the mean number of voxels
-        drawn for an empty block.
+        ``{"single": {"iou", "pooled_iou", "blocks"}, "compound": {...}, "empty": {..., "voxels"},
+        "all": {...}}``; ``all`` covers the non-empty blocks and ``empty`` adds the mean
+        number of voxels drawn for an empty block.
     """
     from tqdm import tqdm
 
@@ -117,6 +120,8 @@ def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = 1
     names = block_kind_names(blocks)
     ious = torch.zeros(count)
     drawn = torch.zeros(count)
+    inter = torch.zeros(count)
+    union = torch.zeros(count)
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
         b = torch.from_numpy(blocks[s:s + batch]).to(device)
         tok, args = clean_inputs(b)
@@ -124,13 +129,17 @@ def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = 1
         target = execute(b[:, None], size=N)
         ious[s:s + len(b)] = iou_batch(target, pred).cpu()
         drawn[s:s + len(b)] = pred.flatten(1).sum(1).float().cpu()
+        inter[s:s + len(b)] = (pred & target).flatten(1).sum(1).float().cpu()
+        union[s:s + len(b)] = (pred | target).flatten(1).sum(1).float().cpu()
     model.train(was)
     out = {}
     for key, sel in (("single", names == "single"), ("compound", names == "compound"), ("empty", names == "empty"),
                      ("all", (names == "single") | (names == "compound"))):
         sel = torch.from_numpy(sel)
         n = int(sel.sum())
-        out[key] = {"iou": float(ious[sel].mean()) if n else None, "blocks": n}
+        u = float(union[sel].sum())
+        out[key] = {"iou": float(ious[sel].mean()) if n else None,
+                    "pooled_iou": float(inter[sel].sum()) / u if u > 0 else (1.0 if n else None), "blocks": n}
         if key == "empty":
             out[key]["voxels"] = float(drawn[sel].mean()) if n else None
     return out

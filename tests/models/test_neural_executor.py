@@ -17,7 +17,17 @@ from img2prog.training.checkpoint import save_checkpoint
 from img2prog.training.executor import (PRESETS, ExecutorTrainConfig, evaluate_executor, load_executor,
                                         train_executor)
 
-TINY = NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4))
+TINY = NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4), factor_hidden=8, anchors=4,
+                            disc_anchors=2)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small ops: one thread is fastest, and far faster than two on a busy machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def tiny_model(device="cpu", dtype=torch.float32, **kw) -> NeuralExecutor:
@@ -228,7 +238,7 @@ def test_tiny_overfit_loss_halves():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
 
 
