@@ -73,3 +73,12 @@ def test_shipped_generator_infers_a_template_shape():
     target = execute(torch.from_numpy(blocks))
     pred = execute(model.infer(target.unsqueeze(1).float())["blocks"])
     assert float(iou_batch(target, pred).mean()) >= 0.9
+
+
+@pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")
+def test_shipped_neural_executor_draws_held_out_blocks():
+    from img2prog.inference import load_neural_executor
+    from img2prog.training.executor import evaluate_executor
+
+    res = evaluate_executor(load_neural_executor(), count=200, seed=31337)
+    assert res["single"]["iou"] >= 0.9 and res["empty"]["iou"] == 1.0
