@@ -29,7 +29,7 @@ def init_distributed(device: str | torch.device | None = None) -> DistInfo:
     rank = int(os.environ["RANK"])
     if dev.type == "cuda":
         local = int(os.environ.get("LOCAL_RANK", rank))
-        dev = torch.device("cuda", local)
+        dev = torch.device(dev.type, local)  # one GPU per rank
         torch.cuda.set_device(dev)
     if not dist.is_initialized():
         dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")

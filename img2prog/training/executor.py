@@ -9,7 +9,6 @@ weights [1 empty, 5 occupied] (:func:`img2prog.losses.program.weighted_voxel_bce
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import torch
 
 from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
+from img2prog.training.schedule import warmup_cosine_lr
 
 
 @dataclass
@@ -62,13 +62,6 @@ PRESETS = {
                                                            factor_hidden=8, anchors=4, disc_anchors=2),
                                 steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
 }
-
-
-def _lr(cfg: ExecutorTrainConfig, step: int) -> float:
-    if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
-    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
-    return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * t))
 
 
 def training_batch(cfg: ExecutorTrainConfig, step: int, *, rank: int = 0, device=None):
@@ -190,7 +183,7 @@ def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = 
     model.train()
     for step in range(start, cfg.steps):
         for g in opt.param_groups:
-            g["lr"] = _lr(cfg, step)
+            g["lr"] = warmup_cosine_lr(cfg, step)
         probs, args, target = training_batch(cfg, step, rank=info.rank, device=dev)
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
             logits = ddp(probs, args)
@@ -203,7 +196,7 @@ def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = 
         lv = float(loss.detach())
         run = lv if run is None else 0.98 * run + 0.02 * lv
         bar.update(1)
-        bar.set_postfix(loss=f"{run:.4f}", lr=f"{_lr(cfg, step):.1e}")
+        bar.set_postfix(loss=f"{run:.4f}", lr=f"{warmup_cosine_lr(cfg, step):.1e}")
         last = step + 1 == cfg.steps
         if info.main and ((step + 1) % cfg.eval_every == 0 or last):
             metrics = evaluate_executor(model, count=cfg.eval_count, seed=cfg.eval_seed,

@@ -7,7 +7,6 @@ blocks are encoded, the encoder runs in bf16 autocast with channels_last.
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
+from img2prog.training.schedule import warmup_cosine_lr
 
 DEFAULT_MIX = {"chair": 0.4, "table": 0.3, "bed": 0.075, "bench": 0.075, "sofa": 0.075, "cabinet": 0.075}
 
@@ -56,13 +56,6 @@ PRESETS = {
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                  steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
 }
-
-
-def _lr(cfg: GeneratorTrainConfig, step: int) -> float:
-    if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
-    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
-    return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * t))
 
 
 @torch.no_grad()
@@ -156,7 +149,7 @@ def train_generator(cfg: GeneratorTrainConfig, out: str | Path, *, resume: bool 
     model.train()
     for step in range(start, cfg.steps):
         for g in opt.param_groups:
-            g["lr"] = _lr(cfg, step)
+            g["lr"] = warmup_cosine_lr(cfg, step)
         blocks_np, _ = sample_blocks(cfg.categories, cfg.batch, [cfg.seed, info.rank, step])
         blocks = torch.from_numpy(blocks_np).to(dev)
         canv, live = teacher_canvases(blocks, size=N)
