@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,41 +18,24 @@ import torch
 
 from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
+from img2prog.training.config import TrainConfig
 from img2prog.training.schedule import warmup_cosine_lr
 
 
 @dataclass
-class ExecutorTrainConfig:
+class ExecutorTrainConfig(TrainConfig):
     """How to train a neural executor; saved next to every checkpoint."""
 
+    model_cls = NeuralExecutorConfig
     model: NeuralExecutorConfig = field(default_factory=NeuralExecutorConfig)
     steps: int = 8_000  # about 40 min at 1 thread (215 samples/s measured, the other core busy)
     batch: int = 64
-    lr: float = 1e-3
     lr_final: float = 2e-5
-    warmup: int = 200
-    weight_decay: float = 0.0
-    categories: dict = field(default_factory=lambda: dict(DEFAULT_MIX))
+    eval_count: int = 2000
     empty_share: float = 0.1
     per_program: int = 4  # blocks taken from each sampled program (sampling is the costly part)
     jitter: float = 0.2  # share of training blocks moved by up to +-2 voxels per axis
     pos_weight: float = 5.0
-    seed: int = 0
-    eval_seed: int = 1_000_003
-    eval_every: int = 1000
-    eval_count: int = 2000
-    ckpt_every: int = 200
-    bf16: bool = True
-    clip: float = 1.0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ExecutorTrainConfig":
-        d = dict(d)
-        d["model"] = NeuralExecutorConfig.from_dict(d["model"])
-        return cls(**d)
 
 
 PRESETS = {

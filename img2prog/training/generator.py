@@ -8,46 +8,23 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
 from img2prog.core import constants as C
 from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
+from img2prog.training.config import TrainConfig
 from img2prog.training.schedule import warmup_cosine_lr
 
-DEFAULT_MIX = {"chair": 0.4, "table": 0.3, "bed": 0.075, "bench": 0.075, "sofa": 0.075, "cabinet": 0.075}
-
-
 @dataclass
-class GeneratorTrainConfig:
+class GeneratorTrainConfig(TrainConfig):
     """How to train a generator; saved next to every checkpoint."""
 
+    model_cls = GeneratorConfig
     model: GeneratorConfig = field(default_factory=GeneratorConfig)
     steps: int = 12_000
-    batch: int = 32
-    lr: float = 1e-3
-    lr_final: float = 3e-5
-    warmup: int = 200
-    weight_decay: float = 0.0
-    categories: dict = field(default_factory=lambda: dict(DEFAULT_MIX))
-    seed: int = 0
-    eval_seed: int = 1_000_003
-    eval_every: int = 1000
-    eval_count: int = 500
-    ckpt_every: int = 200
-    bf16: bool = True
-    clip: float = 1.0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GeneratorTrainConfig":
-        d = dict(d)
-        d["model"] = GeneratorConfig.from_dict(d["model"])
-        return cls(**d)
 
 
 PRESETS = {
