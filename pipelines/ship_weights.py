@@ -15,7 +15,7 @@ from img2prog.training.checkpoint import load_checkpoint, save_checkpoint
 
 def entrypoint() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("kind", choices=["generator", "executor"])
+    p.add_argument("kind", choices=["generator", "executor", "sketch", "voxel"])
     p.add_argument("checkpoint")
     p.add_argument("--eval", required=True, help="JSON written by `img2prog evaluate ... --json`")
     p.add_argument("--command", required=True, help="the exact training command")

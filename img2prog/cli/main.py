@@ -179,13 +179,26 @@ def cmd_train(a) -> int:
 
     if a.what == "generator":
         from img2prog.training.generator import PRESETS, train_generator as train
-    else:
+    elif a.what == "executor":
         from img2prog.training.executor import PRESETS, train_executor as train
+    else:
+        from img2prog.training.image import PRESETS as ALL, train_image as train
+        PRESETS = ALL[a.what]
     if a.preset not in PRESETS:
         raise InputError(f"unknown preset {a.preset!r}: expected one of {', '.join(PRESETS)}")
     cfg = PRESETS[a.preset]
     over = {k: v for k, v in {"steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
                               "eval_every": a.eval_every, "eval_count": a.eval_count}.items() if v is not None}
+    image = {"train_set": a.train_set, "val_set": a.val_set, "sketch": a.sketch, "init": a.init}
+    if a.what in ("sketch", "voxel"):
+        if a.what == "sketch" and (a.sketch or a.init):
+            raise InputError("--sketch and --init are options of `train voxel`")
+        for k in ("train_set", "val_set"):
+            if image[k] is not None and not Path(image[k]).is_dir():
+                raise InputError(f"--{k.replace('_', '-')} {image[k]}: no such folder (make one with img2prog render-dataset)")
+        over.update({k: str(v) for k, v in image.items() if v is not None and hasattr(cfg, k)})
+    elif any(v is not None for v in image.values()):
+        raise InputError("--train-set, --val-set, --sketch and --init are options of `train sketch|voxel`")
     cfg = dataclasses.replace(cfg, **over)
     if a.threads:
         import torch
@@ -268,8 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(run=cmd_evaluate)
 
-    t = sub.add_parser("train", help="train the program generator or the neural program executor")
-    t.add_argument("what", choices=["generator", "executor"])
+    t = sub.add_parser("train", help="train the program generator, the neural program executor, "
+                                     "the 2.5D sketch estimator or the voxel head")
+    t.add_argument("what", choices=["generator", "executor", "sketch", "voxel"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
     t.add_argument("--preset", default="default", help="a named config (default, tiny)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -279,6 +293,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int)
     t.add_argument("--eval-every", type=int)
     t.add_argument("--eval-count", type=int)
+    t.add_argument("--train-set", type=Path, help="sketch/voxel: a rendered set (img2prog render-dataset)")
+    t.add_argument("--val-set", type=Path, help="sketch/voxel: a held-out rendered set")
+    t.add_argument("--sketch", type=Path, help="voxel: a sketch checkpoint whose predictions feed part of each batch")
+    t.add_argument("--init", type=Path, help="voxel: start from this voxel-head checkpoint's weights")
     t.add_argument("--threads", type=int, help="torch CPU threads")
     t.add_argument("--device", help="cpu (default), cuda; under torchrun each rank takes its own")
     t.add_argument("--quiet", action="store_true")
@@ -301,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     from img2prog.cli.render_commands import add_parsers  # render-dataset, render, contact-sheet
 
     add_parsers(sub)
+    from img2prog.cli.image_commands import add_parsers as add_image_parsers  # reconstruct, evaluate-image
+
+    add_image_parsers(sub)
     return p
 
 

@@ -159,3 +159,19 @@ up to 6.5535 grid sides."""
 
 RENDER_FORMAT_VERSION: int = 1
 """Version of the on-disk layout of a rendered set (``dataset.json``)."""
+
+# ---------------------------------------------------------------------------
+# Image stage (img2prog.models.sketch, img2prog.reconstruct).
+# ---------------------------------------------------------------------------
+IMAGE_SIZE: int = 128
+"""Side of the image stage's input picture (pixels)."""
+
+CROP_PAD: float = 0.15
+"""Padding around a mask's bounding box, x its longer side on each side, before the
+square crop is resized to IMAGE_SIZE (MarrNet crops the box with padding)."""
+
+SILHOUETTE_THRESHOLD: float = 0.3
+"""The predicted silhouette's probability threshold (ShapeHD/GenRe release)."""
+
+PIX3D_MC_LEVEL: float = 0.1
+"""Marching-cubes level of the Pix3D protocol's CD and EMD on predicted probabilities."""

@@ -527,20 +527,11 @@ def read_index(root: str | os.PathLike) -> list[dict]:
 
 
 def depth_to_rgb(depth_png: np.ndarray) -> np.ndarray:
-    """A picture of a depth map (near = bright, viridis), background black."""
-    import cv2
+    """A picture of a depth map (near = bright, viridis), background (0) black."""
+    from img2prog.vis.maps import depth_picture
 
     d = np.asarray(depth_png).astype(np.float32)
-    mask = d > 0
-    out = np.zeros(d.shape + (3,), np.uint8)
-    if not mask.any():
-        return out
-    lo, hi = d[mask].min(), d[mask].max()
-    t = np.zeros_like(d)
-    t[mask] = 1.0 - (d[mask] - lo) / max(hi - lo, 1e-6)
-    col = cv2.applyColorMap((55 + 200 * t).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
-    out[mask] = col[mask]
-    return out
+    return depth_picture(d, d > 0)
 
 
 def _sheet_row(rgb, depth, normal, mask) -> list[np.ndarray]:

@@ -1,0 +1,280 @@
+"""Photos -> 2.5D sketches -> voxels in the program frame (``img2prog reconstruct``).
+
+The photo is prepared as MarrNet prepares it: the object mask's bounding box, padded by
+:data:`~img2prog.core.constants.CROP_PAD` of its longer side, cropped square and
+resized to the networks' size (:mod:`img2prog.io.images`).  Where the mask comes from
+is recorded in the output (``mask_source``):
+
+* ``"given"``: ``--mask`` (or a Pix3D entry's mask);
+* ``"alpha"``: the photo's own alpha channel, when it is not fully opaque;
+* ``"predicted"``: no mask: the sketch estimator runs once on the whole photo
+  (letterboxed), its silhouette (threshold 0.3) gives the box, and it runs again on
+  that crop; the voxel head then uses the predicted silhouette.
+
+Pix3D (Sun et al., CVPR 2018; CC BY 4.0) photos and annotations are read by
+:func:`reconstruct_pix3d`, which also scores the voxels against each entry's
+``voxel.mat`` (:func:`pix3d_scores`, the Pix3D protocol of the anchors sheet).
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from img2prog.core import constants as C
+from img2prog.core.errors import InputError
+
+__all__ = ["ImageStage", "reconstruct_photo", "write_reconstruction", "reconstruct_pix3d", "pix3d_scores",
+           "protocol_grid"]
+
+
+@dataclass
+class ImageStage:
+    """The two image networks, ready to run (see :meth:`load`)."""
+
+    sketch: Any  # img2prog.models.sketch.SketchEstimator
+    head: Any  # img2prog.models.sketch.VoxelHead
+    device: torch.device
+
+    @classmethod
+    def load(cls, sketch_weights=None, voxel_weights=None, *, device=None) -> "ImageStage":
+        """From checkpoints (default: the weights shipped in the package)."""
+        from img2prog.inference import shipped_weights
+        from img2prog.training.image import load_sketch, load_voxel_head
+
+        dev = torch.device(device or "cpu")
+        sketch = load_sketch(Path(sketch_weights) if sketch_weights else shipped_weights("sketch"), device=dev)
+        head = load_voxel_head(Path(voxel_weights) if voxel_weights else shipped_weights("voxel"), device=dev)
+        if sketch.cfg.size != head.cfg.size:
+            raise InputError(f"the sketch estimator makes {sketch.cfg.size}px maps, the voxel head takes "
+                             f"{head.cfg.size}px: use a matching pair of weights")
+        return cls(sketch, head, dev)
+
+    @property
+    def size(self) -> int:
+        return self.sketch.cfg.size
+
+    @torch.no_grad()
+    def sketches(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """``(S, S, 3)`` uint8 crop -> ``depth (S, S)``, ``normal (3, S, S)``, ``prob (S, S)``."""
+        from img2prog.training.image import predict_sketch
+
+        x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div(255.0)[None].to(self.device)
+        out = predict_sketch(self.sketch, x, bf16=self.device.type == "cpu")
+        return {"depth": out["depth"][0, 0].cpu().numpy(), "normal": out["normal"][0].cpu().numpy(),
+                "prob": out["prob"][0, 0].cpu().numpy()}
+
+    @torch.no_grad()
+    def voxels(self, depth: np.ndarray, normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """A sketch (depth re-centred on ``mask``) -> ``(N, N, N)`` float occupancy probabilities."""
+        from img2prog.data.image_batches import relative_depth
+        from img2prog.models.sketch import sketch_to_voxel_input
+
+        d = torch.from_numpy(depth).float()[None, None]
+        m = torch.from_numpy(np.asarray(mask, bool))[None, None]
+        x = sketch_to_voxel_input(relative_depth(d, m), torch.from_numpy(normal).float()[None], m).to(self.device)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cpu"):
+            prob = self.head(x).sigmoid()
+        return prob[0].float().cpu().numpy()
+
+
+def reconstruct_photo(stage: ImageStage, image: str | os.PathLike, *, mask: str | os.PathLike | np.ndarray | None = None,
+                      bbox=None) -> dict:
+    """One photo -> its sketches and voxels.
+
+    Args:
+        image: a PNG or JPEG (any size; RGB, RGBA or grey-scale).
+        mask: a mask file or an ``(H, W)`` bool array the size of the photo.
+        bbox: ``(x0, y0, x1, y1)``: crop this box instead of the mask's (Pix3D's).
+
+    Returns:
+        ``crop (S, S, 3) uint8``, ``depth``, ``normal (3, S, S)``, ``prob`` (predicted
+        silhouette), ``silhouette (S, S) bool`` (the one the voxel head used),
+        ``voxels (N, N, N) float`` probabilities, ``box`` (cx, cy, side) in photo pixels,
+        ``mask_source``, ``image_size`` (W, H).
+    """
+    from img2prog.io.images import crop_square, fit_square, mask_bbox, paste_back, read_image, read_mask, square_box
+
+    rgb, alpha = read_image(image)
+    H, W = rgb.shape[:2]
+    S = stage.size
+    if mask is not None:
+        if isinstance(mask, np.ndarray):
+            m = np.asarray(mask, bool)
+            if m.shape != (H, W):
+                raise InputError(f"mask: is {m.shape[1]}x{m.shape[0]} (WxH), the image is {W}x{H}")
+            if not m.any():
+                raise InputError("mask: empty mask (no foreground pixel)")
+        else:
+            m = read_mask(mask, shape=(H, W))
+        source = "given"
+    elif alpha is not None and (alpha < 255).any() and (alpha > 127).any():
+        m, source = alpha > 127, "alpha"
+    else:  # no mask: find the object with the estimator's own silhouette on the whole photo
+        whole, box0 = fit_square(rgb, S, fill="replicate")
+        prob0 = stage.sketches(whole)["prob"]
+        m = paste_back((prob0 >= C.SILHOUETTE_THRESHOLD).astype(np.uint8), box0, (H, W)) > 0
+        if not m.any():
+            raise InputError(f"{image}: no object found (the predicted silhouette is empty); give --mask")
+        source = "predicted"
+    box = square_box(bbox if bbox is not None else mask_bbox(m), pad=C.CROP_PAD)
+    crop = crop_square(rgb, box, S, interpolation="area", fill="replicate")
+    sk = stage.sketches(crop)
+    if source == "predicted":
+        sil = sk["prob"] >= C.SILHOUETTE_THRESHOLD
+        if not sil.any():
+            raise InputError(f"{image}: no object found in the crop (the predicted silhouette is empty); give --mask")
+    else:
+        sil = crop_square(m, box, S)
+    return {"crop": crop, "depth": sk["depth"], "normal": sk["normal"], "prob": sk["prob"], "silhouette": sil,
+            "voxels": stage.voxels(sk["depth"], sk["normal"], sil), "box": tuple(float(v) for v in box),
+            "mask_source": source, "image_size": (W, H)}
+
+
+def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) -> np.ndarray:
+    """photo (the crop) | depth | normals | silhouette | voxels, one row."""
+    import cv2
+
+    from img2prog.vis.maps import depth_picture, mask_picture, normal_picture
+    from img2prog.vis.voxels import render_grid, render_voxels
+
+    sil = result["silhouette"]
+    tiles = [result["crop"], depth_picture(result["depth"], sil), normal_picture(result["normal"], sil),
+             mask_picture(sil)]
+    tiles = [cv2.resize(np.ascontiguousarray(t), (tile, tile), interpolation=cv2.INTER_NEAREST) for t in tiles]
+    occ = result["voxels"] >= 0.5
+    tiles.append(render_voxels(occ) if occ.any() else np.full((tile, tile, 3), 255, np.uint8))
+    names = [title or "photo", "depth", "normals", f"silhouette ({result['mask_source']})", "voxels"]
+    return render_grid(tiles, titles=names, cols=5)
+
+
+def write_reconstruction(result: dict, out: str | os.PathLike, *, extra: dict | None = None) -> dict:
+    """Write ``depth.png``, ``normals.png``, ``silhouette.png``, ``voxels.npz`` (key
+    ``voxels`` bool, threshold 0.5, program frame; ``prob`` float16), ``mesh.obj``,
+    ``summary.png`` and ``info.json`` into ``out``; returns the info."""
+    from img2prog.executor.mesh import export_mesh, voxels_to_mesh
+    from img2prog.io.atomic import atomic_path, atomic_write_text, ensure_folder
+    from img2prog.vis.maps import depth_picture, mask_picture, normal_picture
+    from img2prog.vis.voxels import save_png
+
+    out = ensure_folder(out)
+    sil = result["silhouette"]
+    save_png(out / "depth.png", depth_picture(result["depth"], sil))
+    save_png(out / "normals.png", normal_picture(result["normal"], sil))
+    save_png(out / "silhouette.png", mask_picture(sil))
+    occ = result["voxels"] >= 0.5
+    with atomic_path(out / "voxels.npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, voxels=occ, prob=result["voxels"].astype(np.float16))
+    if occ.any():
+        export_mesh(voxels_to_mesh(occ), out / "mesh.obj")
+    save_png(out / "summary.png", summary_picture(result, title=(extra or {}).get("name")))
+    info = {"mask_source": result["mask_source"], "image_size": list(result["image_size"]),
+            "crop_box": {"cx": result["box"][0], "cy": result["box"][1], "side": result["box"][2]},
+            "voxels_on": int(occ.sum()), "mesh": "mesh.obj" if occ.any() else None, **(extra or {})}
+    atomic_write_text(out / "info.json", json.dumps(info, indent=1) + "\n")
+    return info
+
+
+# ---------------------------------------------------------------- Pix3D
+def protocol_grid(voxels: np.ndarray, *, threshold: float = 0.5, size: int = C.GRID_SIZE) -> np.ndarray | None:
+    """The Pix3D protocol's view of a grid: threshold, crop the bounding box, pad to a
+    cube and resample to ``size``^3 (grids larger than ``size`` are max-pooled to it
+    first, as 128^3 ones are pooled 4x).  None for an empty grid."""
+    from img2prog.io.voxels import downsample, normalize_to_frame
+
+    v = np.asarray(voxels, np.float32)
+    if v.shape[0] > size:
+        v = downsample(v >= threshold, size).astype(np.float32)
+        threshold = 0.5
+    occ = v >= threshold
+    if not occ.any():
+        return None
+    return normalize_to_frame(occ, size=size, longest=size, margin=0)
+
+
+def pix3d_scores(preds: list[np.ndarray], targets: list[np.ndarray], *,
+                 thresholds=np.arange(0.01, 0.505, 0.01)) -> dict:
+    """Pix3D protocol scores of predicted probability grids against true grids (both in
+    the program frame): IoU at the threshold with the best mean IoU (searched in
+    0.01..0.50), and CD / EMD (marching cubes at 0.1, 1,024 points, normalised).
+
+    Returns ``{"iou", "threshold", "cd", "emd", "per_shape": [{"iou", "cd", "emd"}...]}``.
+    """
+    from img2prog.metrics.shape import chamfer_distance, emd, iou
+
+    gts = [protocol_grid(t) for t in targets]
+    best = (-1.0, 0.5, None)
+    for th in thresholds:
+        ious = []
+        for p, g in zip(preds, gts):
+            q = protocol_grid(p, threshold=float(th))
+            ious.append(0.0 if q is None or g is None else iou(g, q))
+        if np.mean(ious) > best[0]:
+            best = (float(np.mean(ious)), float(th), ious)
+    rows = []
+    for p, t, i in zip(preds, targets, best[2]):
+        ok = (np.asarray(p) >= C.PIX3D_MC_LEVEL).any()
+        lv = C.PIX3D_MC_LEVEL
+        rows.append({"iou": i, "cd": chamfer_distance(t, p, level=lv) if ok else None,
+                     "emd": emd(t, p, level=lv) if ok else None})
+
+    def mean(k):
+        vals = [r[k] for r in rows if r[k] is not None]
+        return float(np.mean(vals)) if vals else None
+
+    return {"iou": best[0], "threshold": best[1], "cd": mean("cd"), "emd": mean("emd"), "per_shape": rows}
+
+
+def reconstruct_pix3d(stage: ImageStage, json_path: str | os.PathLike, out: str | os.PathLike, *,
+                      progress: bool = True, write: bool = True) -> dict:
+    """Every entry of a ``pix3d.json``: crop by its bbox, use its mask, reconstruct, and
+    score against its ``voxel.mat`` (program frame, :func:`pix3d_scores`).  Writes one
+    folder per entry (``out/<category>/<image stem>/``) and ``out/results.json``."""
+    from tqdm import tqdm
+
+    from img2prog.io.atomic import atomic_write_text
+    from img2prog.io.voxels import load_shape, load_pix3d_entries
+
+    entries = load_pix3d_entries(json_path)
+    if not entries:
+        raise InputError(f"{json_path}: no entries")
+    out = Path(out)
+    rows, preds, gts, cats = [], [], [], []
+    for e in tqdm(entries, desc="reconstruct", unit="photo", disable=not progress):
+        res = reconstruct_photo(stage, e.img, mask=e.mask, bbox=e.bbox)
+        name = f"{e.category}/{Path(e.img).stem}"
+        row = {"name": name, "image": str(e.img), "category": e.category, "mask_source": res["mask_source"],
+               "truncated": e.truncated, "occluded": e.occluded}
+        if e.voxel is not None and Path(e.voxel).is_file():
+            preds.append(res["voxels"])
+            gts.append(load_shape(e.voxel).astype(np.float32))
+            cats.append(e.category)
+            row["scored"] = True
+        if write:
+            write_reconstruction(res, out / name, extra={"name": name, "pix3d": "Pix3D (Sun et al., CVPR 2018), "
+                                                                            "CC BY 4.0"})
+        rows.append(row)
+    result = {"source": str(json_path), "attribution": "Pix3D (Sun et al., CVPR 2018), CC BY 4.0", "photos": rows}
+    if preds:
+        sc = pix3d_scores(preds, gts)
+        k = 0
+        for row in rows:
+            if row.get("scored"):
+                row.update(sc["per_shape"][k])
+                k += 1
+        result["all"] = {key: sc[key] for key in ("iou", "threshold", "cd", "emd")} | {"photos": len(preds)}
+        result["by_category"] = {}
+        for c in sorted(set(cats)):
+            sel = [i for i, x in enumerate(cats) if x == c]
+            s = pix3d_scores([preds[i] for i in sel], [gts[i] for i in sel])
+            result["by_category"][c] = {key: s[key] for key in ("iou", "threshold", "cd", "emd")} | {"photos": len(sel)}
+    if write:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "results.json", json.dumps(result, indent=1) + "\n")
+    return result

@@ -1,0 +1,415 @@
+"""Training and held-out evaluation of the image stage: the 2.5D sketch estimator and
+the voxel head (:mod:`img2prog.models.sketch`), on rendered sets.
+
+Made for CPUs: the whole set sits in memory as compact tensors
+(:func:`img2prog.data.image_batches.pack_rendered`), a batch is cropped and augmented
+in a few batched tensor ops, the networks run channels_last in bf16 autocast.  The
+voxel head learns from true sketches (with noise: jittered depth and normals, a mask
+grown or shrunk by a pixel) and, given ``sketch=`` a trained estimator, from its
+predictions for a share ``predicted_share`` of each batch, so that it meets at
+training time the errors it will see on photos.
+
+One loop trains either network (:func:`train_image`): a task object supplies the model,
+the loss of a batch and the held-out evaluation.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from img2prog.core import constants as C
+from img2prog.core.errors import CheckpointError, InputError
+from img2prog.data.image_batches import ImageAugment, image_batch, pack_rendered
+from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, VoxelHeadConfig,
+                                    sketch_to_voxel_input)
+from img2prog.training.config import TrainConfig
+from img2prog.training.schedule import warmup_cosine_lr
+
+__all__ = ["SketchTrainConfig", "VoxelTrainConfig", "PRESETS", "train_image", "evaluate_sketch",
+           "evaluate_voxels", "load_sketch", "load_voxel_head"]
+
+
+@dataclass
+class ImageTrainConfig(TrainConfig):
+    """Fields shared by both image networks' training; ``categories`` keeps only those
+    categories of the sets (empty = all)."""
+
+    train_set: str = ""
+    val_set: str = ""
+    augment: ImageAugment = field(default_factory=ImageAugment)
+    categories: dict = field(default_factory=dict)
+    steps: int = 6000
+    batch: int = 16
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    weight_decay: float = 1e-4
+    eval_every: int = 500
+    eval_count: int = 300
+    ckpt_every: int = 100
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        d = dict(d)
+        d["augment"] = ImageAugment.from_dict(d["augment"])
+        return super().from_dict(d)
+
+
+@dataclass
+class SketchTrainConfig(ImageTrainConfig):
+    """How to train a :class:`SketchEstimator`."""
+
+    model_cls = SketchConfig
+    model: SketchConfig = field(default_factory=SketchConfig)
+    depth_weight: float = 1.0
+    normal_weight: float = 1.0
+    silhouette_weight: float = 1.0
+
+
+@dataclass
+class VoxelTrainConfig(ImageTrainConfig):
+    """How to train a :class:`VoxelHead`."""
+
+    model_cls = VoxelHeadConfig
+    model: VoxelHeadConfig = field(default_factory=VoxelHeadConfig)
+    pos_weight: float = 2.0
+    sketch: str = ""  # a sketch checkpoint whose predictions feed part of each batch
+    predicted_share: float = 0.5
+    depth_noise: float = 0.01  # world units
+    normal_noise: float = 0.05
+    init: str = ""  # start from the weights of this voxel-head checkpoint
+
+
+def _tiny(cls, model):
+    return cls(model=model, steps=2, batch=2, eval_every=2, eval_count=4, ckpt_every=1, warmup=1)
+
+
+PRESETS = {
+    "sketch": {"default": SketchTrainConfig(),
+               "tiny": _tiny(SketchTrainConfig, SketchConfig(size=32, width=4, decoder=(8, 8, 4, 4, 4)))},
+    "voxel": {"default": VoxelTrainConfig(),
+              "tiny": _tiny(VoxelTrainConfig, VoxelHeadConfig(size=32, grid=16, width=4, latent=8,
+                                                              channels=(8, 8, 4, 4)))},
+}
+
+
+def _select(pack: dict, categories) -> torch.Tensor:
+    from img2prog.data.sampling import CATEGORIES
+
+    rows = torch.arange(len(pack["program"]))
+    if categories:
+        ids = [CATEGORIES.index(c) for c in categories]
+        rows = rows[torch.isin(pack["category"], torch.tensor(ids))]
+    if len(rows) == 0:
+        raise InputError(f"no sample of categories {sorted(categories)} in the set")
+    return rows
+
+
+def _resize_voxels(v: torch.Tensor, n: int) -> torch.Tensor:
+    """``(B, M, M, M)`` 0/1 -> ``(B, n, n, n)`` by max-pooling (a tiny test grid)."""
+    m = v.shape[-1]
+    if m == n:
+        return v
+    if m % n:
+        raise InputError(f"the set's voxels are {m}^3; the model's grid {n} must divide it")
+    return F.max_pool3d(v[:, None], m // n)[:, 0]
+
+
+# ---------------------------------------------------------------- evaluation
+@torch.no_grad()
+def predict_sketch(model: SketchEstimator, rgb: torch.Tensor, *, bf16: bool = True) -> dict[str, torch.Tensor]:
+    """Run the estimator on ``(B, 3, S, S)``; adds ``prob`` (silhouette probabilities)."""
+    with torch.autocast(rgb.device.type, dtype=torch.bfloat16, enabled=bf16):
+        out = model(rgb)
+    out["prob"] = out["silhouette"].sigmoid()
+    return out
+
+
+def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    cos = (F.normalize(a, dim=1, eps=1e-6) * F.normalize(b, dim=1, eps=1e-6)).sum(1).clamp(-1, 1)
+    return torch.rad2deg(torch.acos(cos))
+
+
+@torch.no_grad()
+def evaluate_sketch(model: SketchEstimator, pack: dict, *, count: int = 300, batch: int = 32,
+                    categories=None, device=None, progress: bool = False) -> dict:
+    """Held-out sketch errors, on the test-time crops of the first ``count`` samples.
+
+    Returns ``depth_abs`` (mean |error| of relative depth over the true foreground,
+    world units; the grid's side is 1), ``depth_rel`` (that over the foreground's mean
+    |relative depth|), ``normal_deg`` (mean angle between normals, degrees),
+    ``silhouette_iou`` (threshold :data:`~img2prog.core.constants.SILHOUETTE_THRESHOLD`,
+    per picture, averaged) and ``samples``.
+    """
+    from tqdm import tqdm
+
+    dev = torch.device(device or next(model.parameters()).device)
+    was = model.training
+    model.eval()
+    rows = _select(pack, categories)[:count]
+    S = model.cfg.size
+    sums = {"depth_abs": 0.0, "depth_mag": 0.0, "normal_deg": 0.0, "silhouette_iou": 0.0}
+    for s in tqdm(range(0, len(rows), batch), desc="evaluate sketch", disable=not progress):
+        b = image_batch(pack, rows[s:s + batch], size=S, device=dev)
+        p = predict_sketch(model, b["rgb"])
+        m = b["mask"] > 0.5
+        fg = m.flatten(1).sum(1).clamp_min(1)
+        # compare relative depths: the prediction is re-centred on the true foreground
+        pd = p["depth"] - (p["depth"] * m).flatten(1).sum(1).div(fg)[:, None, None, None]
+        sums["depth_abs"] += float((((pd - b["depth"]).abs() * m).flatten(1).sum(1) / fg).sum())
+        sums["depth_mag"] += float(((b["depth"].abs() * m).flatten(1).sum(1) / fg).sum())
+        sums["normal_deg"] += float(((_angle_deg(p["normal"], b["normal"])[:, None] * m).flatten(1).sum(1) / fg).sum())
+        sil = p["prob"] >= C.SILHOUETTE_THRESHOLD
+        inter = (sil & m).flatten(1).sum(1).float()
+        union = (sil | m).flatten(1).sum(1).float().clamp_min(1)
+        sums["silhouette_iou"] += float((inter / union).sum())
+    model.train(was)
+    n = len(rows)
+    return {"depth_abs": sums["depth_abs"] / n, "depth_rel": sums["depth_abs"] / max(sums["depth_mag"], 1e-9),
+            "normal_deg": sums["normal_deg"] / n, "silhouette_iou": sums["silhouette_iou"] / n, "samples": n}
+
+
+@torch.no_grad()
+def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | None = None, count: int = 300,
+                    batch: int = 32, cd_count: int = 100, categories=None, device=None,
+                    progress: bool = False) -> dict:
+    """Held-out voxel IoU (threshold 0.5) and Chamfer distance against the renders'
+    canonical voxels, from true sketches and, given ``sketch``, from predicted ones
+    (the photo path: RGB -> predicted sketch, predicted silhouette -> voxels).
+
+    Returns ``{"true_sketch": {"iou", "cd", "samples"}, "predicted_sketch": {...}}``
+    (the second only with ``sketch``); ``cd`` (Pix3D protocol, the metrics module) over
+    the first ``cd_count`` samples.  ``iou`` per shape, then averaged.
+    """
+    from tqdm import tqdm
+
+    from img2prog.metrics.shape import chamfer_distance, iou_batch
+
+    dev = torch.device(device or next(head.parameters()).device)
+    was = head.training
+    head.eval()
+    rows = _select(pack, categories)[:count]
+    S, N = head.cfg.size, head.cfg.grid
+    sources = ["true_sketch"] + (["predicted_sketch"] if sketch is not None else [])
+    ious = {k: [] for k in sources}
+    cds = {k: [] for k in sources}
+    for s in tqdm(range(0, len(rows), batch), desc="evaluate voxels", disable=not progress):
+        b = image_batch(pack, rows[s:s + batch], size=S, device=dev)
+        target = _resize_voxels(b["voxels"], N) > 0.5
+        for src in sources:
+            if src == "true_sketch":
+                x = sketch_to_voxel_input(b["depth"], b["normal"], b["mask"])
+            else:
+                p = predict_sketch(sketch, b["rgb"])
+                x = sketch_to_voxel_input(p["depth"], p["normal"], p["prob"] >= C.SILHOUETTE_THRESHOLD)
+            with torch.autocast(dev.type, dtype=torch.bfloat16):
+                prob = head(x).sigmoid()
+            ious[src] += iou_batch(target, prob >= 0.5).cpu().tolist()
+            for k in range(len(prob)):
+                if len(cds[src]) < cd_count:
+                    t, q = target[k].cpu().numpy(), prob[k].float().cpu().numpy()
+                    cds[src].append(chamfer_distance(t, q, level=C.PIX3D_MC_LEVEL)
+                                    if (q >= C.PIX3D_MC_LEVEL).any() else float("nan"))
+    head.train(was)
+    out = {}
+    for src in sources:
+        cd = np.asarray(cds[src])
+        out[src] = {"iou": float(np.mean(ious[src])), "cd": float(np.nanmean(cd)) if np.isfinite(cd).any() else None,
+                    "empty_predictions": int(np.isnan(cd).sum()), "samples": len(ious[src])}
+    return out
+
+
+# ---------------------------------------------------------------- tasks
+class _SketchTask:
+    kind = "sketch"
+
+    def __init__(self, cfg: SketchTrainConfig, dev):
+        self.cfg, self.dev = cfg, dev
+        self.model = SketchEstimator(cfg.model).to(dev)
+
+    def loss(self, model, b):
+        from img2prog.losses.image import sketch_loss
+
+        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            pred = model(b["rgb"])
+        return sketch_loss(pred, b, depth_weight=self.cfg.depth_weight, normal_weight=self.cfg.normal_weight,
+                           silhouette_weight=self.cfg.silhouette_weight)
+
+    def evaluate(self, val):
+        r = evaluate_sketch(self.model, val, count=self.cfg.eval_count, categories=self.cfg.categories, device=self.dev)
+        return r, r["silhouette_iou"] - r["depth_rel"] - r["normal_deg"] / 90.0  # higher is better
+
+    def line(self, r):
+        return (f"depth {r['depth_abs']:.4f} ({r['depth_rel']:.3f} rel) normals {r['normal_deg']:.1f} deg "
+                f"silhouette IoU {r['silhouette_iou']:.3f}")
+
+
+class _VoxelTask:
+    kind = "voxel"
+
+    def __init__(self, cfg: VoxelTrainConfig, dev):
+        self.cfg, self.dev = cfg, dev
+        self.model = VoxelHead(cfg.model).to(dev)
+        if cfg.init:
+            self.model.load_state_dict(load_voxel_head(cfg.init).state_dict())
+        self.sketch = load_sketch(cfg.sketch, device=dev) if cfg.sketch else None
+        if self.sketch is not None and self.sketch.cfg.size != cfg.model.size:
+            raise CheckpointError(f"{cfg.sketch}: makes {self.sketch.cfg.size}px sketches, the head takes {cfg.model.size}")
+
+    def _noisy(self, b, g):
+        """True sketches with the flaws of predicted ones: noise, a mask off by a pixel."""
+        c = self.cfg
+        mask = b["mask"]
+        r = torch.rand(len(mask), generator=g).to(mask.device)
+        grown = F.max_pool2d(mask, 3, 1, 1)
+        shrunk = -F.max_pool2d(-mask, 3, 1, 1)
+        mask = torch.where((r < 0.25)[:, None, None, None], grown, torch.where((r > 0.75)[:, None, None, None], shrunk, mask))
+        depth = b["depth"] + c.depth_noise * torch.randn(b["depth"].shape, generator=g).to(mask.device)
+        normal = F.normalize(b["normal"] + c.normal_noise * torch.randn(b["normal"].shape, generator=g).to(mask.device),
+                             dim=1, eps=1e-6)
+        return sketch_to_voxel_input(depth, normal, mask)
+
+    def loss(self, model, b, g=None):
+        from img2prog.losses.image import voxel_loss
+
+        x = self._noisy(b, g)
+        if self.sketch is not None and self.cfg.predicted_share > 0:
+            k = int(round(self.cfg.predicted_share * len(x)))
+            if k:
+                p = predict_sketch(self.sketch, b["rgb"][:k])
+                xp = sketch_to_voxel_input(p["depth"], p["normal"], p["prob"] >= C.SILHOUETTE_THRESHOLD)
+                x = torch.cat([xp, x[k:]])
+        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            logits = model(x)
+        target = _resize_voxels(b["voxels"], self.cfg.model.grid)
+        loss = voxel_loss(logits, target, pos_weight=self.cfg.pos_weight)
+        return loss, {}
+
+    def evaluate(self, val):
+        r = evaluate_voxels(self.model, val, sketch=self.sketch, count=self.cfg.eval_count, cd_count=50,
+                            categories=self.cfg.categories, device=self.dev)
+        return r, r.get("predicted_sketch", r["true_sketch"])["iou"]
+
+    def line(self, r):
+        return " ".join(f"{k} IoU {v['iou']:.3f} CD {v['cd'] if v['cd'] is None else round(v['cd'], 4)}"
+                        for k, v in r.items())
+
+
+# ---------------------------------------------------------------- the loop
+def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False, device=None,
+                progress: bool = True, log=print) -> dict:
+    """Train (or resume) a sketch estimator (:class:`SketchTrainConfig`) or a voxel head
+    (:class:`VoxelTrainConfig`); writes ``last.pt``, ``best.pt`` (kind ``"sketch"`` /
+    ``"voxel"``; without a ``val_set``, the last weights), ``config.json`` and ``log.jsonl`` into ``out``.  DDP under torchrun:
+    each rank draws its own batches."""
+    from tqdm import tqdm
+
+    from img2prog.io.atomic import atomic_write_text
+    from img2prog.training.checkpoint import load_checkpoint, load_state, save_checkpoint
+    from img2prog.training.distributed import init_distributed, shutdown
+
+    if not cfg.train_set:
+        raise InputError("no training set: give --train-set (a folder from img2prog render-dataset)")
+    info = init_distributed(device)
+    dev = info.device
+    out = Path(out)
+    torch.manual_seed(cfg.seed)
+    task = (_SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask)(cfg, dev)
+    model = task.model
+    train = pack_rendered(cfg.train_set, progress=progress and info.main)
+    val = pack_rendered(cfg.val_set, progress=progress and info.main) if cfg.val_set else None
+    rows = _select(train, cfg.categories)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, best, seen_before = 0, -float("inf"), 0
+    if resume and (out / "last.pt").exists():
+        ck = load_checkpoint(out / "last.pt", kind=task.kind)
+        saved = type(cfg).from_dict(ck["config"])
+        if saved.model != cfg.model:
+            raise CheckpointError(f"{out / 'last.pt'}: was trained with another architecture; use a new --out")
+        load_state(model, ck["model"], path=out / "last.pt")
+        opt.load_state_dict(ck["optim"])
+        start, best = int(ck["step"]), float(ck.get("best", best))
+        seen_before = float(ck.get("cpu_hours", 0.0))
+        log(f"resumed from {out / 'last.pt'} at step {start}")
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if info.world > 1 else model
+    if info.main:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1) + "\n")
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {task.kind}", disable=not (progress and info.main),
+               dynamic_ncols=True)
+    t0, run, metrics = time.time(), None, {}
+    threads = torch.get_num_threads() * info.world
+
+    def cpu_hours():  # wall time x threads in use: what the run cost on these CPUs
+        return seen_before + (time.time() - t0) * threads / 3600
+
+    model.train()
+    for step in range(start, cfg.steps):
+        for grp in opt.param_groups:
+            grp["lr"] = warmup_cosine_lr(cfg, step)
+        g = torch.Generator()
+        g.manual_seed(int(np.random.default_rng([cfg.seed, info.rank, step]).integers(0, 2 ** 62)))
+        idx = rows[torch.randint(len(rows), (cfg.batch,), generator=g)]
+        b = image_batch(train, idx, size=cfg.model.size, augment=cfg.augment, generator=g, device=dev)
+        loss, parts = task.loss(ddp, b, g) if task.kind == "voxel" else task.loss(ddp, b)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
+        opt.step()
+        lv = float(loss.detach())
+        run = lv if run is None else 0.98 * run + 0.02 * lv
+        bar.update(1)
+        bar.set_postfix(loss=f"{run:.4f}", lr=f"{warmup_cosine_lr(cfg, step):.1e}")
+        last = step + 1 == cfg.steps
+        if info.main and val is not None and ((step + 1) % cfg.eval_every == 0 or last):
+            metrics, score = task.evaluate(val)
+            metrics = {"step": step + 1, "loss": run, "cpu_hours": cpu_hours(), **parts, **metrics}
+            with open(out / "log.jsonl", "a") as f:
+                f.write(json.dumps(metrics) + "\n")
+            log(f"step {step + 1}: loss {run:.4f} " + task.line({k: v for k, v in metrics.items()
+                                                                  if k not in ("step", "loss", "cpu_hours", *parts)})
+                + f" ({metrics['cpu_hours']:.2f} CPU-h)")
+            if score > best:
+                best = score
+                save_checkpoint(out / "best.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
+                                metrics=metrics, extra={"step": step + 1})
+        if info.main and val is None and last:  # no held-out set: the last weights are the best we know
+            save_checkpoint(out / "best.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
+                            metrics={}, extra={"step": step + 1})
+        if info.main and ((step + 1) % cfg.ckpt_every == 0 or last):
+            save_checkpoint(out / "last.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
+                            metrics=metrics, extra={"step": step + 1, "optim": opt.state_dict(), "best": best,
+                                                    "cpu_hours": cpu_hours()})
+    bar.close()
+    shutdown(info)
+    return {"steps": cfg.steps, "loss": run, "cpu_hours": cpu_hours(), "metrics": metrics}
+
+
+# ---------------------------------------------------------------- loading
+def _load(path, kind: str, cfg_cls, model_cls, net_cls, device):
+    from img2prog.training.checkpoint import load_checkpoint, load_state
+
+    ck = load_checkpoint(path, kind=kind)
+    conf = ck.get("config") or {}
+    try:  # a training config or a bare model config
+        mcfg = cfg_cls.from_dict(conf).model if "model" in conf else model_cls.from_dict(conf)
+        model = net_cls(mcfg)
+    except (TypeError, KeyError, ValueError) as e:
+        raise CheckpointError(f"{path}: its config does not describe a {kind} network ({e})") from None
+    load_state(model, ck["model"], path=path)
+    return model.to(device or "cpu").eval()
+
+
+def load_sketch(path, *, device=None) -> SketchEstimator:
+    """A trained sketch estimator from a checkpoint, in eval mode."""
+    return _load(path, "sketch", SketchTrainConfig, SketchConfig, SketchEstimator, device)
+
+
+def load_voxel_head(path, *, device=None) -> VoxelHead:
+    """A trained voxel head from a checkpoint, in eval mode."""
+    return _load(path, "voxel", VoxelTrainConfig, VoxelHeadConfig, VoxelHead, device)
