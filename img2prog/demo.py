@@ -1,4 +1,5 @@
-"""``img2prog demo``: one template program per category, executed, meshed and pictured."""
+"""``img2prog demo``: one template program per category, executed, meshed and pictured;
+then the image stage on a rendered photo of the chair (photo -> sketch -> voxels)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -31,4 +32,23 @@ def run_demo(out: Path, *, seed: int = 0, progress: bool = True) -> Path:
         pics.append(render_voxels(vox, size=320))
         titles.append(f"{cat} ({meta.get('template')})")
     save_png(out / "demo.png", render_grid(pics, titles=titles, cols=3))
+    photo_demo(out, sample_program("chair", np.random.default_rng([seed, 0]))[0], seed=seed)
     return out
+
+
+def photo_demo(out: Path, program, *, seed: int = 0) -> Path | None:
+    """Render one view of ``program`` (``out/photo/``) and reconstruct it with the shipped
+    image-stage weights (``out/reconstruction/``, ``summary.png`` there).  Without
+    offscreen rendering it says so and returns None: the rest of the demo stands."""
+    from img2prog.core.errors import Img2ProgError
+    from img2prog.reconstruct import ImageStage, reconstruct_photo, write_reconstruction
+    from img2prog.render.dataset import render_program_views
+
+    try:
+        render_program_views(program, out / "photo", views=1, size=256, seed=seed)
+    except Img2ProgError as e:
+        print(f"demo: skipped the photo step ({e})")
+        return None
+    res = reconstruct_photo(ImageStage.load(), out / "photo" / "v00_rgb.png", mask=out / "photo" / "v00_mask.png")
+    write_reconstruction(res, out / "reconstruction", extra={"name": "rendered chair"})
+    return out / "reconstruction"

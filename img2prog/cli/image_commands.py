@@ -13,6 +13,7 @@ from img2prog.core.errors import InputError
 __all__ = ["add_parsers", "cmd_reconstruct", "cmd_evaluate_image", "evaluation_table"]
 
 PIX3D = "Pix3D (Sun et al., CVPR 2018), CC BY 4.0"
+TEST_SEED = 2  # render seed of the test set: training sets use 0, validation sets 1
 
 
 def _stage(a):
@@ -70,7 +71,10 @@ def evaluation_table(res: dict) -> str:
                   "|---|---|---|---|---|---|",
                   f"| {_fmt(sk['depth_abs'], 4)} | {_fmt(sk['depth_rel'])} | {_fmt(sk['normal_deg'], 1)} | "
                   f"{_fmt(sk['silhouette_iou'])} | {_fmt(vx['true_sketch']['iou'])} / {_fmt(vx['true_sketch']['cd'])} | "
-                  f"{_fmt(vx['predicted_sketch']['iou'])} / {_fmt(vx['predicted_sketch']['cd'])} |", ""]
+                  f"{_fmt(vx['predicted_sketch']['iou'])} / {_fmt(vx['predicted_sketch']['cd'])} |", "",
+                  "Voxel IoU by category (true sketch / predicted sketch): " + ", ".join(
+                      f"{c} {_fmt(v)} / {_fmt(vx['predicted_sketch']['iou_by_category'].get(c))}"
+                      for c, v in vx["true_sketch"].get("iou_by_category", {}).items()), ""]
     if "pix3d" in res:
         p = res["pix3d"]
         lines += [f"Pix3D photos ({p['source']}; {PIX3D}), Pix3D protocol", "",
@@ -97,12 +101,12 @@ def cmd_evaluate_image(a) -> int:
     out = Path(a.out)
     res = {"sketch_weights": str(a.sketch_weights or "shipped"), "voxel_weights": str(a.voxel_weights or "shipped")}
     renders = a.renders
-    if renders is None and a.render_count > 0:  # a fresh held-out set (seed 1; training sets use seed 0)
+    if renders is None and a.render_count > 0:  # a fresh test set: seed 2 (training sets use 0, validation 1)
         from img2prog.cli.render_commands import parse_categories
         from img2prog.render.dataset import RenderSetConfig, write_render_set
 
         renders = out / "renders"
-        cfg = RenderSetConfig(parse_categories("all"), a.render_count, 4, stage.size, 1, False)
+        cfg = RenderSetConfig(parse_categories("all"), a.render_count, 4, stage.size, TEST_SEED, False)
         write_render_set(renders, cfg, workers=a.workers, progress=not a.quiet)
     if renders is not None:
         if not Path(renders).is_dir():
@@ -151,7 +155,7 @@ def add_parsers(sub) -> None:
     e = sub.add_parser("evaluate-image", help="held-out evaluation of the image stage (renders, Pix3D photos)")
     e.add_argument("--renders", type=Path, help="a held-out rendered set (img2prog render-dataset, not the training one)")
     e.add_argument("--render-count", type=int, default=0,
-                   help="without --renders: render this many held-out programs per category (seed 1) into OUT/renders")
+                   help="without --renders: render this many test programs per category (seed 2) into OUT/renders")
     e.add_argument("--pix3d", type=Path, help="a pix3d.json whose photos are scored against their voxel.mat")
     e.add_argument("--count", type=int, default=600, help="render samples to evaluate")
     e.add_argument("--cd-count", type=int, default=200, help="of which scored by Chamfer distance")

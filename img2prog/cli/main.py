@@ -112,7 +112,8 @@ def cmd_demo(a) -> int:
     from img2prog.io.atomic import ensure_folder
 
     out = run_demo(ensure_folder(a.out), seed=a.seed, progress=not a.quiet)
-    print(f"demo written to {out}/ (open {out / 'demo.png'})")
+    rec = out / "reconstruction" / "summary.png"
+    print(f"demo written to {out}/ (open {out / 'demo.png'}" + (f" and {rec}" if rec.is_file() else "") + ")")
     return 0
 
 
@@ -254,7 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     sa.add_argument("--quiet", action="store_true", help="no progress bar")
     sa.set_defaults(run=cmd_sample)
 
-    d = sub.add_parser("demo", help="one program per category: text, voxels, mesh and a picture")
+    d = sub.add_parser("demo", help="one program per category: text, voxels, mesh and a picture; "
+                                    "a rendered photo through the image stage")
     d.add_argument("--out", default="img2prog-demo")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--quiet", action="store_true")

@@ -182,7 +182,7 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
     canonical voxels, from true sketches and, given ``sketch``, from predicted ones
     (the photo path: RGB -> predicted sketch, predicted silhouette -> voxels).
 
-    Returns ``{"true_sketch": {"iou", "cd", "samples"}, "predicted_sketch": {...}}``
+    Returns ``{"true_sketch": {"iou", "cd", "samples", "iou_by_category"}, "predicted_sketch": {...}}``
     (the second only with ``sketch``); ``cd`` (Pix3D protocol, the metrics module) over
     the first ``cd_count`` samples.  ``iou`` per shape, then averaged.
     """
@@ -198,9 +198,11 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
     sources = ["true_sketch"] + (["predicted_sketch"] if sketch is not None else [])
     ious = {k: [] for k in sources}
     cds = {k: [] for k in sources}
+    cats: list[int] = []
     for s in tqdm(range(0, len(rows), batch), desc="evaluate voxels", disable=not progress):
         b = image_batch(pack, rows[s:s + batch], size=S, device=dev)
         target = _resize_voxels(b["voxels"], N) > 0.5
+        cats += b["category"].cpu().tolist()
         for src in sources:
             if src == "true_sketch":
                 x = sketch_to_voxel_input(b["depth"], b["normal"], b["mask"])
@@ -216,11 +218,16 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
                     cds[src].append(chamfer_distance(t, q, level=C.PIX3D_MC_LEVEL)
                                     if (q >= C.PIX3D_MC_LEVEL).any() else float("nan"))
     head.train(was)
+    from img2prog.data.sampling import CATEGORIES
+
     out = {}
+    cats_a = np.asarray(cats)
     for src in sources:
         cd = np.asarray(cds[src])
-        out[src] = {"iou": float(np.mean(ious[src])), "cd": float(np.nanmean(cd)) if np.isfinite(cd).any() else None,
-                    "empty_predictions": int(np.isnan(cd).sum()), "samples": len(ious[src])}
+        iou = np.asarray(ious[src])
+        out[src] = {"iou": float(iou.mean()), "cd": float(np.nanmean(cd)) if np.isfinite(cd).any() else None,
+                    "empty_predictions": int(np.isnan(cd).sum()), "samples": len(iou),
+                    "iou_by_category": {CATEGORIES[c]: float(iou[cats_a == c].mean()) for c in sorted(set(cats))}}
     return out
 
 

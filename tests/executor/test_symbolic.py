@@ -227,3 +227,130 @@ def test_bad_inputs():
         execute("Draw(Top)")
     with pytest.raises(ProgramError, match="statement 1"):
         execute((For(0, "Translation", (Draw("Top", "Square", (0, 0, 0), (1, 1)),)),))
+
+
+# ---------------------------------------------------------------- batching and grid sizes
+def naive_scaled(rows, n: int) -> np.ndarray:
+    """Draw rows on an n^3 grid by the module's stated rule, voxel by voxel: a voxel is on
+    when its centre, (i + 0.5) * 32 / n in reference units, lies in the part."""
+    c = (np.arange(n) + 0.5) * (N / n)
+    grid = np.zeros((n, n, n), dtype=bool)
+    i0, i1, i2 = np.meshgrid(c, c, c, indexing="ij")
+    for row in rows:
+        sid, (h, p1, p2, t, r1, r2, g) = int(row[0]), [int(v) for v in row[1:]]
+        h, p1, p2 = 16 + h, 16 + p1, 16 + p2
+        on0 = (i0 >= h) & (i0 < h + t)
+        if sid in C.CORNER_CUBOIDS:
+            grid |= on0 & (i1 >= p1) & (i1 < p1 + r1) & (i2 >= p2) & (i2 < p2 + r2)
+        elif sid in C.CENTRED_RECTANGLES or sid in C.CENTRED_SQUARES or sid == C.ID_SIDEBOARD:
+            r2 = r1 if sid in C.CENTRED_SQUARES else r2
+            lo2, hi2 = (p2, p2 + r2) if sid == C.ID_SIDEBOARD else (p2 - r2, p2 + r2)
+            grid |= on0 & (i1 >= p1 - r1) & (i1 < p1 + r1) & (i2 >= lo2) & (i2 < hi2)
+        elif sid in C.DISCS:
+            rad = C.DISC_RADIUS_SCALE * r1
+            grid |= on0 & ((i1 - p1) ** 2 + (i2 - p2) ** 2 <= rad * rad)
+        elif sid == C.ID_BASE_LINE:  # r1 is the length, r2 the direction
+            lo1, hi1, lo2, hi2 = {0: (p1 - 1, p1 + 1, p2 - r1, p2), 1: (p1, p1 + r1, p2 - 1, p2 + 1),
+                                  2: (p1 - 1, p1 + 1, p2, p2 + r1), 3: (p1 - r1, p1, p2 - 1, p2 + 1)}[r2 % 4]
+            grid |= on0 & (i1 >= lo1) & (i1 < hi1) & (i2 >= lo2) & (i2 < hi2)
+        elif sid == C.ID_BACK:
+            k = np.floor(i0 - h)  # the layer of each voxel
+            start = p1 + np.rint(g * k / max(t, 1))
+            grid |= on0 & (i1 >= start) & (i1 < start + r1) & (i2 >= p2) & (i2 < p2 + r2)
+        elif sid == C.ID_LINE:
+            a = np.array([h, p1, p2]) + 0.5
+            e = np.array([16 + t, 16 + r1, 16 + r2]) + 0.5
+            d, r, q = e - a, abs(g), (i0 - a[0], i1 - a[1], i2 - a[2])
+            dd = d @ d
+            if dd == 0:
+                grid |= q[0] ** 2 + q[1] ** 2 + q[2] ** 2 <= r * r
+                continue
+            proj = q[0] * d[0] + q[1] * d[1] + q[2] * d[2]
+            cross2 = ((q[1] * d[2] - q[2] * d[1]) ** 2 + (q[2] * d[0] - q[0] * d[2]) ** 2
+                      + (q[0] * d[1] - q[1] * d[0]) ** 2)
+            eps = C.GEOMETRY_EPS
+            grid |= (cross2 <= r * r * dd + eps) & (proj >= -eps) & (proj <= dd + eps)
+    return grid
+
+
+def _mixed_programs():
+    """Programs of very different sizes: empty, one part, several backs, discs and arms,
+    segments (one a single point), and loops of up to 24 copies."""
+    rng = np.random.default_rng(7)
+    progs = [(), parse_program("Draw(Top, Circle, P=(2, -1, 3), G=(2, 7))")]
+    progs.append(parse_program(
+        "Draw(Back, Cuboid, P=(-4, 5, -8), G=(14, 2, 16, 3))\n"
+        "Draw(Back, Cuboid, P=(-2, -9, -6), G=(9, 3, 12, -4))\n"
+        "Draw(Back, Cuboid, P=(0, 0, 0), G=(5, 4, 4, 9))\n"
+        "Draw(Leg, Line, P=(3, 3, 3), G=(3, 3, 3, 2))\n"
+        "For(4, Rotation, k=1)\n  Draw(Base, Line, P=(-16, 0, 0), G=(2, 9, 0))\nEndFor"))
+    progs.append(parse_program(
+        "For(4, Translation, u=(0, 6, 0))\n  For(6, Translation, u=(0, 0, 5))\n"
+        "    Draw(Leg, Cuboid, P=(-16, -12, -14), G=(9, 2, 2))\n  EndFor\nEndFor\n"
+        "For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-14, 10, 3, 1))\nEndFor"))
+    progs += [random_program(rng, max_statements=int(rng.integers(1, 9))) for _ in range(12)]
+    return progs
+
+
+def test_batch_of_mixed_shapes_equals_each_alone_and_naive():
+    progs = _mixed_programs()
+    together = execute(progs)
+    for p, got in zip(progs, together):
+        assert torch.equal(got, execute(p)[0])
+        assert np.array_equal(got.numpy(), naive_scaled(naive_unroll(p), N))
+    # the same shapes from rows with padding in between, in another order
+    rows = [torch.tensor(unroll(p)).view(-1, 8) for p in progs[::-1]]
+    pmax = max(len(r) for r in rows)
+    padded = torch.zeros(len(rows), 2 * pmax + 1, 8, dtype=torch.long)
+    for b, r in enumerate(rows):
+        padded[b, 1:2 * len(r) + 1:2] = r
+    assert torch.equal(draw_primitives(padded), together.flip(0))
+
+
+def test_naive_scaled_is_the_naive_voxelizer_on_32():
+    rows = [r for p in _mixed_programs() for r in naive_unroll(p)]
+    rows = [r for r in rows if r[0] != C.ID_LINE] + [[17, 3, 3, 3, 3, 3, 3, 2], [17, -4, 1, 2, 3, -7, 5, 2]]
+    for r in rows:  # the triple-loop segment is slow: two of them
+        want = np.zeros((N, N, N), dtype=bool)
+        naive_row(want, r)
+        assert np.array_equal(naive_scaled([r], N), want), r
+
+
+@pytest.mark.parametrize("size", [1, 8, 16, 20, 24, 33, 64, 72])
+def test_grid_sizes_match_the_scaled_rule(size):
+    """Every packed word type (N/8 bytes: 1, 2, 3, 5, 8, 9) and N not a multiple of 8."""
+    progs = _mixed_programs()
+    got = execute(progs, size=size)
+    for p, g in zip(progs, got):
+        assert np.array_equal(g.numpy(), naive_scaled(naive_unroll(p), size)), size
+
+
+def test_unroll_blocks_matches_program_unroll():
+    rng = np.random.default_rng(3)
+    progs = [random_program(rng, blocks_only=True) for _ in range(100)]
+    rows = unroll_blocks(torch.from_numpy(np.stack([to_blocks(p) for p in progs])))
+    for p, r in zip(progs, rows):
+        want = unroll(p)
+        assert r[: len(want)].tolist() == want.tolist() and not r[len(want):].any()
+
+
+@pytest.mark.parametrize("times", [1, 2, 3, 4, 5, 6, 7])
+def test_rotated_segments_blocks_equal_programs(times):
+    """Copy q of a rotated segment turns by q * 360 / clamp(n, 3, 6) degrees; the block
+    path rounds the new end point exactly as the program path (ties included)."""
+    progs = [parse_program(f"For({times}, Rotation, k=1)\n  Draw(Leg, Line, P=({a}, {b}, {c}), "
+                           f"G=({a}, {b + dy}, {c + dz}, 1))\nEndFor")
+             for a, b, c in [(-15, 0, 0), (-3, 2, -1)] for dy in range(-7, 8, 3) for dz in (-5, 0, 3)]
+    blocks = torch.from_numpy(np.stack([to_blocks(p) for p in progs]))
+    assert torch.equal(unroll_blocks(blocks)[:, :times], torch.from_numpy(np.stack([unroll(p) for p in progs])))
+    assert torch.equal(execute(blocks), execute(progs))
+
+
+@pytest.mark.parametrize("size", [32, 20])
+def test_mixed_batch_on_device_equals_cpu(device, size):
+    progs = _mixed_programs()
+    want = execute(progs, size=size)
+    assert torch.equal(execute(progs, size=size, device=device).cpu(), want)
+    bprogs = [random_program(np.random.default_rng(i), blocks_only=True) for i in range(40)]
+    blocks = torch.from_numpy(np.stack([to_blocks(p) for p in bprogs]))
+    assert torch.equal(execute(blocks.to(device), size=size).cpu(), execute(bprogs, size=size))
