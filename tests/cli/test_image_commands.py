@@ -382,7 +382,7 @@ def test_evaluate_image_on_renders(rendered, weights, tmp_path, capsys):
     assert r["sketch"]["samples"] == 4
     for src in ("true_sketch", "predicted_sketch"):
         v = r["voxels"][src]
-        assert set(v) == {"iou", "cd", "empty_predictions", "samples"} and v["samples"] == 4
+        assert set(v) == {"iou", "cd", "empty_predictions", "samples", "iou_by_category"} and v["samples"] == 4
         assert 0 < v["iou"] < 1 and v["cd"] > 0 and v["empty_predictions"] == 0  # every voxel on
     md = (tmp_path / "e" / "evaluation.md").read_text()
     assert f"Held-out renders (4 samples of {rendered})" in md and "| voxel IoU / CD (true sketch) |" in md

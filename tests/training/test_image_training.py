@@ -90,7 +90,8 @@ def test_voxel_run_files(runs):
     (row,) = _log(run)
     assert set(row) == VOXEL_KEYS and row["step"] == 2
     for src in ("true_sketch", "predicted_sketch"):  # with --sketch, both are evaluated
-        assert set(row[src]) == {"iou", "cd", "empty_predictions", "samples"} and row[src]["samples"] == 4
+        assert set(row[src]) == {"iou", "cd", "empty_predictions", "samples", "iou_by_category"}
+        assert row[src]["samples"] == 4 and set(row[src]["iou_by_category"]) <= {"chair", "table"}
         assert 0 <= row[src]["iou"] <= 1
     assert load_checkpoint(run / "last.pt", kind="voxel")["step"] == 2
     head = load_voxel_head(run / "best.pt")
