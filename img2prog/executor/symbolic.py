@@ -6,15 +6,18 @@ bounds are clamped to the grid.  On an ``N^3`` grid coordinates are scaled by
 ``N / 32``: a voxel is on when its centre, in reference units ``(i + 0.5) * 32 / N``,
 lies in the part (on ``N = 32`` this is exactly the reference's integer slicing).
 
-How it is fast: every part except the free segment is a union of terms
-``mask(a0, a1) x interval(a2)`` (boxes, arms, sideboards and the per-layer shifted
-tilted back) or ``interval(a0) x mask(a1, a2)`` (discs), so a whole batch is two
-batched matrix products in bf16 (0/1 values and small counts are exact) followed by
-one conversion to bool.  Segments are drawn on a small window around each one and
-scattered in.
+How it is fast: a batch is one flat list of primitive rows (no padding to the
+longest program).  Every part except the free segment is a union of terms
+``interval(a0) x words(a1)`` (boxes, arms, sideboards: an a2 interval on an a1
+interval; discs: an a2 interval per a1 row) or ``mask(a0, a1) x interval(a2)`` (the
+per-layer shifted tilted back), and the grid is built bit-packed along a2: each
+(a0, a1) holds its a2 row as N bits, so a part costs one AND and one OR over N^3 / 8
+bytes, and the bits become bools once, through a byte -> 8 bools table.  Segments
+are drawn on a small window around each one and scattered in.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -32,14 +35,113 @@ _BOX_LIKE = sorted(C.CORNER_CUBOIDS | C.CENTRED_RECTANGLES | C.CENTRED_SQUARES
                    | {C.ID_BASE_LINE, C.ID_SIDEBOARD, C.ID_BACK})
 
 
+# ------------------------------------------------------------------ lookup tables
+# Block kind by its three step IDs, each clamped to [-1, 22] and shifted by 1 (so 0 and
+# 23 stand for every out-of-range ID); taken from block_kinds, so the rules live there.
+_IDS = np.arange(-1, C.VOCAB_SIZE + 1)
+_KIND = np.asarray(block_kinds(np.stack(np.meshgrid(_IDS, _IDS, _IDS, indexing="ij"), -1))).reshape(-1)
+
+# cos and sin of copy q of a rotated segment, by period clamp(n, 3, 6), computed as the
+# program path does (math.radians of q * 360 / period) so blocks and programs round alike
+_TURN = [[(math.cos(a), math.sin(a)) for a in (math.radians(q * 360.0 / max(period, 3))
+                                               for q in range(C.MAX_FOR_TIMES + 1))]
+         for period in range(7)]
+
+
+def _bound_coefficients() -> np.ndarray:
+    """Bounds of box-like rows, [lo0, lo1, lo2, hi0, hi1, hi2] in reference units, are
+    (h, p1, p2, h + t, p1, p2) + r1 * coef[e, 0] + r2 * coef[e, 1] + coef[e, 2] for an
+    effective ID e: the statement ID, or 19 + direction (k mod 4) for a cross arm."""
+    coef = np.zeros((23, 3, 6), dtype=np.int64)
+    for e in range(23):
+        if e in C.CORNER_CUBOIDS or e == C.ID_BACK:  # corner in a1 and a2
+            r1, r2, off = [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1], [0] * 6
+        elif e in C.CENTRED_RECTANGLES or e in C.DISCS:  # centred (a disc's row uses only a0)
+            r1, r2, off = [0, -1, 0, 0, 1, 0], [0, 0, -1, 0, 0, 1], [0] * 6
+        elif e in C.CENTRED_SQUARES:  # centred, r2 = r1
+            r1, r2, off = [0, -1, -1, 0, 1, 1], [0] * 6, [0] * 6
+        elif e == C.ID_SIDEBOARD:  # centred in a1, corner in a2
+            r1, r2, off = [0, -1, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1], [0] * 6
+        elif e >= 19:  # cross arm of length r1, 2 wide, toward -a2, +a1, +a2, -a1
+            r1 = [[0, 0, -1, 0, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1], [0, -1, 0, 0, 0, 0]][e - 19]
+            off = [[0, -1, 0, 0, 1, 0], [0, 0, -1, 0, 0, 1], [0, -1, 0, 0, 1, 0], [0, 0, -1, 0, 0, 1]][e - 19]
+            r2 = [0] * 6
+        else:  # drawn otherwise
+            continue
+        coef[e] = [r1, r2, [v + C.CENTER for v in off]]
+    return coef
+
+
+# Rows by how they are drawn: outer-product terms (boxes, arms, sideboards, discs),
+# tilted backs, free segments; anything else (ID 0) draws nothing.
+_TERM, _BACK, _SEG, _NONE = 0, 1, 2, 3
+_CLASS = [_NONE] * (C.ID_BACK_SUPPORT + 1)
+for _i in _BOX_LIKE:
+    _CLASS[_i] = _TERM
+for _i in C.DISCS:
+    _CLASS[_i] = _TERM
+_CLASS[C.ID_BACK], _CLASS[C.ID_LINE] = _BACK, _SEG
+_DISC = [i in C.DISCS for i in range(C.ID_BACK_SUPPORT + 1)]
+_TABLES: dict = {}  # device -> the tables above as tensors
+_GRIDS: dict = {}  # (device, N) -> per-grid constants
+
+
+def _tables(device: torch.device) -> dict:
+    """The lookup tables above as tensors on ``device`` (built once per device)."""
+    t = _TABLES.get(device)
+    if t is None:
+        v = torch.arange(256, device=device)
+        bits = ((v[:, None] >> torch.arange(8, device=device)) & 1).to(torch.uint8)
+        t = {"kind": torch.from_numpy(_KIND).to(device),
+             "turn": torch.tensor(_TURN, dtype=torch.float64, device=device).view(-1, 2),
+             "coef": torch.from_numpy(_bound_coefficients()).view(-1, 18).to(device),
+             "hp": torch.tensor([1, 2, 3, 1, 2, 3], device=device),  # columns h, p1, p2, h, p1, p2
+             "lohi01": torch.tensor([0, 1, 3, 4], device=device),  # lo0, lo1, hi0, hi1 of a bound row
+             "class": torch.tensor(_CLASS, device=device), "disc": torch.tensor(_DISC, device=device),
+             "unpack": bits.view(torch.int64).view(256)}  # byte v -> 8 bytes, the k-th is bit k of v
+        _TABLES[device] = t
+    return t
+
+
+def _word_dtype(nbytes: int) -> torch.dtype:
+    """The widest integer type whose size divides a packed a2 row of ``nbytes`` bytes."""
+    for size, dt in ((8, torch.int64), (4, torch.int32), (2, torch.int16)):
+        if nbytes % size == 0:
+            return dt
+    return torch.uint8
+
+
+def _pack(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """(..., N) bool -> (..., words) of ``dtype``: voxel i is bit i % 8 of byte i // 8.
+
+    Only bytes are ever reinterpreted (packing and unpacking both go through uint8),
+    so the result does not depend on the machine's endianness.
+    """
+    n = mask.shape[-1]
+    nb = -(-n // 8)
+    if nb * 8 != n:
+        mask = torch.cat([mask, mask.new_zeros(*mask.shape[:-1], nb * 8 - n)], -1)
+    weight = 1 << torch.arange(8, device=mask.device, dtype=torch.uint8)
+    packed = (mask.reshape(*mask.shape[:-1], nb, 8).to(torch.uint8) * weight).sum(-1, dtype=torch.uint8)
+    return packed.view(dtype)
+
+
+def _grid(device: torch.device, N: int) -> dict:
+    """Per-(device, N) constants: voxel centres ``x`` in reference units, the packed word
+    type, and suffix tables over voxel index k in [0, N]: ``from[k]`` is a word of all
+    ones at the voxels >= k (and 0 below), ``bits[k]`` the packed a2 row of the voxels
+    >= k; so voxels [lo, hi) are ``table[lo] ^ table[hi]`` for lo <= hi."""
+    g = _GRIDS.get((device, N))
+    if g is None:
+        word = _word_dtype(-(-N // 8))
+        x = (torch.arange(N, device=device, dtype=torch.float64) + 0.5) * (C.GRID_SIZE / N)  # reference units
+        suffix = torch.arange(N, device=device)[None, :] >= torch.arange(N + 1, device=device)[:, None]
+        g = {"x": x, "word": word, "from": suffix.to(word).neg_(), "bits": _pack(suffix, word)}
+        _GRIDS[device, N] = g
+    return g
+
+
 # ------------------------------------------------------------------ unrolling
-def _translate(row: list[int], off) -> list[int]:
-    row = list(row)
-    for a in range(3):
-        row[1 + a] += off[a]
-    return row
-
-
 def _rotate(row: list[int], copy: int, times: int, k: int) -> list[int]:
     row = list(row)
     if row[0] == C.ID_BASE_LINE:
@@ -59,12 +161,13 @@ def _unroll(body) -> list[list[int]]:
             rows.append(statement_row(s))
             continue
         inner = _unroll(s.body)
-        for copy in range(int(s.times)):
-            if s.kind == "Translation":
-                off = [copy * int(v) for v in s.u]
-                rows += [_translate(r, off) for r in inner]
-            else:
-                rows += [_rotate(r, copy, int(s.times), int(s.k)) for r in inner]
+        times = int(s.times)
+        if s.kind == "Translation":
+            u0, u1, u2 = (int(v) for v in s.u)
+            for c in range(times):
+                rows += [[r[0], r[1] + c * u0, r[2] + c * u1, r[3] + c * u2, *r[4:]] for r in inner]
+        else:
+            rows += [_rotate(r, c, times, int(s.k)) for c in range(times) for r in inner]
     return rows
 
 
@@ -83,6 +186,70 @@ def unroll(program: Program) -> np.ndarray:
     return np.asarray(rows, dtype=np.int64).reshape(-1, C.ROW_WIDTH)
 
 
+# ------------------------------------------------------------------ vectorised unrolling
+def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Vectorised unrolling of block programs into one flat list of primitive rows.
+
+    Args:
+        blocks: (B, K, 3, 8) block form (float values are rounded).
+
+    Returns:
+        (R, 8) int64 rows and (R,) their shape index, shape-major (then block, then
+        copy order); invalid blocks draw nothing.
+    """
+    if blocks.dim() != 4 or tuple(blocks.shape[2:]) != (C.NUM_STEPS, C.ROW_WIDTH):
+        raise ShapeError(f"blocks: expected shape (B, K, {C.NUM_STEPS}, {C.ROW_WIDTH}), got {tuple(blocks.shape)}")
+    if blocks.is_floating_point():
+        if not torch.isfinite(blocks).all():
+            raise ShapeError("blocks: expected finite values, got NaN or inf")
+        blocks = blocks.round()
+    B, K = blocks.shape[:2]
+    blocks = blocks.long().reshape(B * K, C.NUM_STEPS * C.ROW_WIDTH)
+    dev = blocks.device
+    tab = _tables(dev)
+    V = C.VOCAB_SIZE + 2
+    ids = blocks[:, ::C.ROW_WIDTH].clamp(-1, C.VOCAB_SIZE) + 1  # (BK, 3) step IDs
+    kind = tab["kind"].index_select(0, (ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2])
+    n1 = blocks[:, 1].clamp(0, C.MAX_FOR_TIMES)
+    inner = torch.where(kind == 3, blocks[:, C.ROW_WIDTH + 1].clamp(0, C.MAX_FOR_TIMES), 1)
+    count = torch.where(kind >= 2, n1, 1) * inner * (kind != 0)
+    # the block of each copy (only real rows are built): repeat_interleave(count), but by
+    # searchsorted, as repeat_interleave's CPU kernel goes multi-threaded at any size (a
+    # thread wake-up per call: milliseconds when the cores are busy)
+    end = count.cumsum(0)
+    R = int(end[-1]) if end.numel() else 0
+    blk = torch.searchsorted(end, torch.arange(R, device=dev), right=True)
+    q = torch.arange(R, device=dev) - (end - count).index_select(0, blk)  # copy index in its block
+    kind, inner, n1 = kind.index_select(0, blk), inner.index_select(0, blk), n1.index_select(0, blk)
+    blocks = blocks.index_select(0, blk)  # (R, 24)
+    step = (kind >= 2).long() + (kind == 3).long()  # the primitive sits at step 0, 1 or 2
+    rows = blocks.view(-1, C.ROW_WIDTH).index_select(0, torch.arange(R, device=dev) * C.NUM_STEPS + step)
+    # translations: copy (i, j) adds i * u + j * v, u and v the offsets of steps 0 and 1
+    # (j is 0 unless [T, T, P]); rotations move no P
+    i, j = torch.where(kind == 4, 0, q // inner), q % inner
+    u, v = blocks[:, 2:5], blocks[:, C.ROW_WIDTH + 2:C.ROW_WIDTH + 5]
+    rows[:, 1:4] += i[:, None] * u + j[:, None] * v
+    rot = kind == 4
+    rows[:, 6] += torch.where(rot & (rows[:, 0] == C.ID_BASE_LINE), q * blocks[:, 2], 0)  # arm direction
+    seg = (rot & (rows[:, 0] == C.ID_LINE)).nonzero(as_tuple=True)[0]
+    if seg.numel():
+        period = n1.index_select(0, seg).clamp(3, 6)
+        cos, sin = tab["turn"].index_select(0, period * (C.MAX_FOR_TIMES + 1) + q.index_select(0, seg)).unbind(1)
+        r = rows.index_select(0, seg)
+        dy = (r[:, 5] - r[:, 2]).double()
+        dz = (r[:, 6] - r[:, 3]).double()
+        r[:, 5] = r[:, 2] + torch.round(dy * cos - dz * sin).long()
+        r[:, 6] = r[:, 3] + torch.round(dy * sin + dz * cos).long()
+        rows.index_copy_(0, seg, r)
+    return rows, torch.div(blk, K, rounding_mode="floor")
+
+
+def _starts(shape: torch.Tensor, B: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rows per shape (B,) and each row's rank within its shape, for shape-major rows."""
+    n = torch.bincount(shape, minlength=B)
+    return n, torch.arange(shape.numel(), device=shape.device) - (n.cumsum(0) - n).index_select(0, shape)
+
+
 def unroll_blocks(blocks: torch.Tensor) -> torch.Tensor:
     """Vectorised unrolling of block programs.
 
@@ -92,99 +259,32 @@ def unroll_blocks(blocks: torch.Tensor) -> torch.Tensor:
     Returns:
         (B, P, 8) int64 primitive rows, padded with ID 0; invalid blocks draw nothing.
     """
-    if blocks.dim() != 4 or tuple(blocks.shape[2:]) != (C.NUM_STEPS, C.ROW_WIDTH):
-        raise ShapeError(f"blocks: expected shape (B, K, {C.NUM_STEPS}, {C.ROW_WIDTH}), got {tuple(blocks.shape)}")
-    if blocks.is_floating_point():
-        if not torch.isfinite(blocks).all():
-            raise ShapeError("blocks: expected finite values, got NaN or inf")
-        blocks = blocks.round()
-    blocks = blocks.long()
-    B, K = blocks.shape[:2]
-    dev = blocks.device
-    kind = block_kinds(blocks[..., 0])  # (B, K)
-    n1 = blocks[..., 0, 1].clamp(0, C.MAX_FOR_TIMES)
-    n2 = blocks[..., 1, 1].clamp(0, C.MAX_FOR_TIMES)
-    one = torch.ones_like(n1)
-    outer = torch.where(kind >= 2, n1, one)
-    inner = torch.where(kind == 3, n2, one)
-    count = torch.where(kind == 0, torch.zeros_like(n1), outer * inner)  # (B, K)
-    cmax = int(count.max()) if count.numel() else 0
-    if cmax == 0:
-        return torch.zeros(B, 1, C.ROW_WIDTH, dtype=torch.long, device=dev)
-    q = torch.arange(cmax, device=dev)  # copy index
-    inner_safe = inner.clamp(min=1).unsqueeze(-1)
-    i = q // inner_safe  # (B, K, Cm)
-    j = q % inner_safe
-    # the primitive sits at step 0, 1 or 2
-    step = torch.where(kind == 3, 2, torch.where(kind >= 2, 1, 0))
-    prim = torch.gather(blocks, 2, step[..., None, None].expand(B, K, 1, C.ROW_WIDTH)).squeeze(2)  # (B, K, 8)
-    rows = prim.unsqueeze(2).repeat(1, 1, cmax, 1)  # (B, K, Cm, 8)
-    u = torch.where((kind >= 2) & (kind <= 3), 1, 0)[..., None] * blocks[..., 0, 2:5]  # (B, K, 3)
-    v = torch.where(kind == 3, 1, 0)[..., None] * blocks[..., 1, 2:5]
-    shift = i.unsqueeze(-1) * u.unsqueeze(2) + j.unsqueeze(-1) * v.unsqueeze(2)  # (B, K, Cm, 3)
-    rows[..., 1:4] += shift
-    # rotations
-    rot = (kind == 4).unsqueeze(-1)  # (B, K, 1)
-    arm = rot & (prim[..., 0] == C.ID_BASE_LINE).unsqueeze(-1)
-    dk = blocks[..., 0, 2].unsqueeze(-1)
-    rows[..., 6] += torch.where(arm, q * dk, 0)
-    seg = rot & (prim[..., 0] == C.ID_LINE).unsqueeze(-1)
-    if bool(seg.any()):
-        period = n1.clamp(3, 6).double().unsqueeze(-1)
-        theta = q.double() * (2 * math.pi) / period  # (B, K, Cm)
-        dy = (prim[..., 5] - prim[..., 2]).double().unsqueeze(-1)
-        dz = (prim[..., 6] - prim[..., 3]).double().unsqueeze(-1)
-        ny = prim[..., 2].unsqueeze(-1) + torch.round(dy * torch.cos(theta) - dz * torch.sin(theta)).long()
-        nz = prim[..., 3].unsqueeze(-1) + torch.round(dy * torch.sin(theta) + dz * torch.cos(theta)).long()
-        rows[..., 5] = torch.where(seg, ny, rows[..., 5])
-        rows[..., 6] = torch.where(seg, nz, rows[..., 6])
-    valid = (q < count.unsqueeze(-1)).reshape(B, K * cmax)
-    return _compact(rows.reshape(B, K * cmax, C.ROW_WIDTH), valid)
-
-
-def _compact(rows: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """Move the kept rows of each batch item to the front: (B, P, 8) -> (B, P', 8)."""
-    B = rows.shape[0]
-    n = keep.sum(1)
-    pmax = max(int(n.max()) if B else 0, 1)
-    out = rows.new_zeros(B, pmax, rows.shape[-1])
-    b, p = keep.nonzero(as_tuple=True)
-    rank = keep.long().cumsum(1)[b, p] - 1
-    out[b, rank] = rows[b, p]
+    rows, shape = _unroll_flat(blocks)
+    B = blocks.shape[0]
+    n, rank = _starts(shape, B)
+    out = rows.new_zeros(B, max(int(n.max()) if B else 0, 1), C.ROW_WIDTH)
+    out[shape, rank] = rows
     return out
 
 
 # ------------------------------------------------------------------ drawing
-def _bounds(rows: torch.Tensor):
-    """Per-axis [lo, hi) bounds, in reference units, of box-like rows: (..., 3) each."""
-    sid = rows[..., 0]
-    a = rows[..., 1:8] + torch.tensor([C.CENTER, C.CENTER, C.CENTER, 0, 0, 0, 0], device=rows.device)
-    h, p1, p2, t, r1, r2, k = a.unbind(-1)
-    lo0, hi0 = h, h + t
-    corner = torch.zeros_like(sid, dtype=torch.bool)
-    for i in C.CORNER_CUBOIDS | {C.ID_BACK}:
-        corner |= sid == i
-    square = torch.zeros_like(corner)
-    for i in C.CENTRED_SQUARES:
-        square |= sid == i
-    r2 = torch.where(square, r1, r2)
-    # default: centred in a1 and a2 (rectangles, squares)
-    lo1, hi1, lo2, hi2 = p1 - r1, p1 + r1, p2 - r2, p2 + r2
-    lo1 = torch.where(corner, p1, lo1)
-    hi1 = torch.where(corner, p1 + r1, hi1)
-    side = corner | (sid == C.ID_SIDEBOARD)  # sideboards: centred in a1, corner in a2
-    lo2 = torch.where(side, p2, lo2)
-    hi2 = torch.where(side, p2 + r2, hi2)
-    # cross arms: 2 wide, length r (G = t, r, k), direction k mod 4
-    arm = sid == C.ID_BASE_LINE
-    r, d = r1, torch.remainder(rows[..., 6], 4)  # an arm's G is (t, r, k)
-    arm_lo1 = torch.stack([p1 - 1, p1, p1 - 1, p1 - r], -1).gather(-1, d[..., None]).squeeze(-1)
-    arm_hi1 = torch.stack([p1 + 1, p1 + r, p1 + 1, p1], -1).gather(-1, d[..., None]).squeeze(-1)
-    arm_lo2 = torch.stack([p2 - r, p2 - 1, p2, p2 - 1], -1).gather(-1, d[..., None]).squeeze(-1)
-    arm_hi2 = torch.stack([p2, p2 + 1, p2 + r, p2 + 1], -1).gather(-1, d[..., None]).squeeze(-1)
-    lo1, hi1 = torch.where(arm, arm_lo1, lo1), torch.where(arm, arm_hi1, hi1)
-    lo2, hi2 = torch.where(arm, arm_lo2, lo2), torch.where(arm, arm_hi2, hi2)
-    return torch.stack([lo0, lo1, lo2], -1), torch.stack([hi0, hi1, hi2], -1)
+def _bounds(rows: torch.Tensor, tab: dict) -> torch.Tensor:
+    """[lo0, lo1, lo2, hi0, hi1, hi2] bounds, in reference units, of box-like rows (R, 8): (R, 6)."""
+    sid = rows[:, 0]
+    e = torch.where(sid == C.ID_BASE_LINE, 19 + torch.remainder(rows[:, 6], 4), sid)  # arms: by direction
+    c = tab["coef"].index_select(0, e).view(-1, 3, 6)
+    b = rows.index_select(1, tab["hp"])
+    b[:, 3] += rows[:, 4]
+    return b + rows[:, 5, None] * c[:, 0] + rows[:, 6, None] * c[:, 1] + c[:, 2]
+
+
+def _voxel_bounds(bounds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Reference-unit bounds (..., 2k) as [lo..., hi...] -> voxel index bounds in [0, N]:
+    voxel i is in [lo, hi) exactly when lo <= x[i] < hi; hi is raised to lo when below."""
+    i = torch.searchsorted(x, bounds.double().contiguous())  # number of centres below each bound
+    k = i.shape[-1] // 2
+    i[..., k:] = torch.maximum(i[..., k:], i[..., :k])
+    return i
 
 
 def _interval(lo: torch.Tensor, hi: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -194,15 +294,13 @@ def _interval(lo: torch.Tensor, hi: torch.Tensor, x: torch.Tensor) -> torch.Tens
 
 def _back_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """(L, 8) tilted backs -> (L, N, N) bool (a0, a1) masks; a1 shifts per layer."""
-    h, s1, t, r1, g = (rows[:, i].double() for i in (1, 2, 4, 5, 7))
+    h, s1, t, r1, g = rows[:, [1, 2, 4, 5, 7]].double().unbind(1)
     lo0 = C.CENTER + h
-    on0 = _interval(lo0, lo0 + t, x)  # (L, N)
-    layer = torch.floor(x - lo0.unsqueeze(-1))  # k of each voxel layer
-    tsafe = torch.where(t == 0, torch.ones_like(t), t).unsqueeze(-1)
-    shift = torch.where(t.unsqueeze(-1) == 0, g.unsqueeze(-1), torch.round(g.unsqueeze(-1) * layer / tsafe))
-    start = C.CENTER + s1.unsqueeze(-1) + shift  # (L, N) per a0 layer
-    on1 = (x >= start.unsqueeze(-1)) & (x < (start + r1.unsqueeze(-1)).unsqueeze(-1))  # (L, N0, N1)
-    return on0.unsqueeze(-1) & on1
+    layer = torch.floor(x - lo0[:, None])  # k of each voxel layer
+    shift = torch.round(g[:, None] * layer / t.clamp(min=1)[:, None])  # t <= 0 draws nothing anyway
+    start = C.CENTER + s1[:, None] + shift  # (L, N) per a0 layer
+    start = torch.where(_interval(lo0, lo0 + t, x), start, math.inf)  # layers outside the back: empty
+    return (x >= start[..., None]) & (x < (start + r1[:, None])[..., None])  # (L, N0, N1)
 
 
 def _disc_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -223,35 +321,120 @@ def _draw_segments(occ: torch.Tensor, b: torch.Tensor, rows: torch.Tensor, scale
     Each segment is evaluated on the window of its bounding box grown by r.
     """
     N = occ.shape[-1]
-    a = (C.CENTER + rows[:, 1:4]).double() + 0.5  # (L, 3) reference units
-    e = (C.CENTER + rows[:, 4:7]).double() + 0.5
-    r = rows[:, 7].double().abs()
+    ae = rows[:, 1:8].double()
+    a = ae[:, :3] + (C.CENTER + 0.5)  # (L, 3) end points, reference units
+    e = ae[:, 3:6] + (C.CENTER + 0.5)
+    r = ae[:, 6].abs()
     lo = torch.minimum(a, e) - r[:, None]
     hi = torch.maximum(a, e) + r[:, None]
     ilo = torch.floor(lo / scale - 0.5).long().clamp(0, N)  # voxel index windows
-    ihi = torch.ceil(hi / scale - 0.5).long().clamp(-1, N - 1) + 1
-    ext = (ihi - ilo).clamp(min=0)
-    w = [max(int(ext[:, i].max()), 1) for i in range(3)]
-    grids = [ilo[:, i, None] + torch.arange(w[i], device=occ.device) for i in range(3)]  # (L, w_i)
-    inside = [(g < ihi[:, i, None]) for i, g in enumerate(grids)]
-    cen = [(g.double() + 0.5) * scale for g in grids]
+    ihi = (torch.ceil(hi / scale - 0.5).long() + 1).clamp(0, N)
     d = e - a
     dd = (d * d).sum(-1)
-    p = [cen[i] - a[:, i, None] for i in range(3)]  # (L, w_i) offsets from the first end point
-    P0 = p[0][:, :, None, None]
-    P1 = p[1][:, None, :, None]
-    P2 = p[2][:, None, None, :]
-    dx, dy, dz = (d[:, i, None, None, None] for i in range(3))
-    proj = P0 * dx + P1 * dy + P2 * dz
-    cross2 = (P1 * dz - P2 * dy) ** 2 + (P2 * dx - P0 * dz) ** 2 + (P0 * dy - P1 * dx) ** 2
+    w = (ihi - ilo).amax(0).clamp(min=1).tolist()
+    g = ilo[:, :, None] + torch.arange(max(w), device=occ.device)  # (L, 3, w) voxel indices
+    # offsets from the first end point; NaN outside a segment's window fails every test below
+    p = torch.where(g < ihi[:, :, None], (g.double() + 0.5) * scale, math.nan) - a[:, :, None]
+    # all products of an offset and a component of d at once: p_i d_i, p_i d_(i+1), p_i d_(i+2)
+    pd = p[:, None] * d[:, (0, 1, 2, 1, 2, 0, 2, 0, 1), None].view(-1, 3, 3, 1)  # (L, 3, 3, w)
+
+    def axis(t, i):  # (L, w) values along axis i -> broadcastable (L, w0, w1, w2)
+        return t[:, : w[i]].view(t.shape[0], *[w[i] if k == i else 1 for k in range(3)])
+
+    (P0dx, P1dy, P2dz), (P0dy, P1dz, P2dx), (P0dz, P1dx, P2dy) = (
+        [axis(pd[:, k, i], i) for i in range(3)] for k in range(3))
+    proj = P0dx + P1dy + P2dz
+    cross2 = (P1dz - P2dy) ** 2 + (P2dx - P0dz) ** 2 + (P0dy - P1dx) ** 2
     rr = (r * r)[:, None, None, None]
     ddv = dd[:, None, None, None]
-    degenerate = ddv == 0
-    on = torch.where(degenerate, P0 ** 2 + P1 ** 2 + P2 ** 2 <= rr,
-                     (cross2 <= rr * ddv + C.GEOMETRY_EPS) & (proj >= -C.GEOMETRY_EPS) & (proj <= ddv + C.GEOMETRY_EPS))
-    on &= inside[0][:, :, None, None] & inside[1][:, None, :, None] & inside[2][:, None, None, :]
+    on = (cross2 <= rr * ddv + C.GEOMETRY_EPS) & (proj >= -C.GEOMETRY_EPS) & (proj <= ddv + C.GEOMETRY_EPS)
+    if bool((dd == 0).any()):  # both end points equal: a ball
+        P0, P1, P2 = (axis(p[:, i], i) for i in range(3))
+        on = torch.where(ddv == 0, P0 ** 2 + P1 ** 2 + P2 ** 2 <= rr, on)
     l, i0, i1, i2 = on.nonzero(as_tuple=True)
-    occ[b[l], grids[0][l, i0], grids[1][l, i1], grids[2][l, i2]] = True
+    base = ((b * N + ilo[:, 0]) * N + ilo[:, 1]) * N + ilo[:, 2]  # flat index of each window's corner
+    occ.view(-1)[base.index_select(0, l) + (i0 * N + i1) * N + i2] = True
+
+
+def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int) -> torch.Tensor:
+    """Draw flat primitive rows (R, 8) int64 (IDs 0..18) of shapes ``shape`` (R,),
+    shape-major (non-decreasing), into (B, N, N, N) bool occupancy."""
+    dev = rows.device
+    tab, grid = _tables(dev), _grid(dev, N)
+    x, word = grid["x"], grid["word"]
+    nb = -(-N // 8)  # bytes of a packed a2 row
+    nw = grid["bits"].shape[-1]
+
+    # rows grouped by class (stable, so each group stays shape-major)
+    cls = tab["class"].index_select(0, rows[:, 0])
+    by_cls = torch.argsort(cls, stable=True)
+    rows, shape = rows.index_select(0, by_cls), shape.index_select(0, by_cls)
+    n_term, n_back, n_seg, _ = torch.bincount(cls, minlength=4).tolist()
+    tr, ts = rows[:n_term], shape[:n_term]
+    br, bs = rows[n_term:n_term + n_back], shape[n_term:n_term + n_back]
+
+    # Shapes are ordered by their number of term rows, most first, and the term rows
+    # by (rank within their shape, shape): then the p-th rows of all shapes are one
+    # contiguous slice and land on the prefix acc[:n_p] (no work on padding).
+    n, rank = _starts(ts, B)
+    order = torch.argsort(n, descending=True, stable=True)
+    slot = torch.empty_like(order).scatter_(0, order, torch.arange(B, device=dev))  # shape -> row of acc
+    sizes = torch.bincount(rank).tolist() if n_term else [0]  # n_p: shapes with a p-th term row
+    acc = torch.empty(B, N, N, nw, dtype=word, device=dev)
+    acc[0 if n_back else sizes[0]:].zero_()  # the first term rows overwrite acc[:n_0] when there are no backs
+
+    # the tilted backs, mask(a0, a1) x interval(a2), written first into the empty acc
+    if n_back:
+        lo2 = C.CENTER + br[:, 3]
+        i2 = _voxel_bounds(torch.stack([lo2, lo2 + br[:, 6]], 1), x)
+        bits2 = grid["bits"].index_select(0, i2[:, 0]) ^ grid["bits"].index_select(0, i2[:, 1])  # (L, nw)
+        words = torch.where(_back_mask(br, x)[..., None], bits2[:, None, None, :], 0)  # (L, N, N, nw)
+        bslot = slot.index_select(0, bs)
+        if not bool((bs[1:] == bs[:-1]).any()):
+            acc.index_copy_(0, bslot, words)
+        else:  # index_copy_ keeps one of repeated indices: a shape's backs go in by rank
+            _, brank = _starts(bs, B)
+            for r in range(int(brank.max()) + 1):
+                sel = (brank == r).nonzero(as_tuple=True)[0]
+                idx = bslot.index_select(0, sel)
+                acc.index_copy_(0, idx, acc.index_select(0, idx) | words.index_select(0, sel))
+
+    # the terms interval(a0) x words(a1): m0 all bits on or off per a0 layer, w the
+    # packed a2 row per a1 (the a2 interval on the a1 interval, or a disc's rows)
+    if n_term:
+        tr = tr.index_select(0, torch.argsort(rank * B + slot.index_select(0, ts)))
+        i = _voxel_bounds(_bounds(tr, tab), x)  # (T, 6) voxel bounds [lo0, lo1, lo2, hi0, hi1, hi2]
+        m = grid["from"].index_select(0, i.index_select(1, tab["lohi01"]).view(-1)).view(-1, 2, 2, N)
+        m0, m1 = (m[:, 0] ^ m[:, 1]).unbind(1)  # (T, N) each: all ones on the a0 / a1 interval
+        bits2 = grid["bits"].index_select(0, i[:, 2]) ^ grid["bits"].index_select(0, i[:, 5])  # (T, nw)
+        w = m1[:, :, None] & bits2[:, None, :]  # (T, N, nw)
+        disc = tab["disc"].index_select(0, tr[:, 0]).nonzero(as_tuple=True)[0]
+        if disc.numel():  # a disc's a2 row depends on a1
+            w.index_copy_(0, disc, _pack(_disc_mask(tr.index_select(0, disc), x), word))
+        # row p of every shape: acc[:k] |= m0 (x) w, through one reused buffer
+        m0, w = m0[:, :, None, None], w[:, None]  # (T, N, 1, 1) and (T, 1, N, nw)
+        tmp = torch.empty_like(acc[: sizes[0]]) if n_back or len(sizes) > 1 else None
+        start = 0
+        for p, k in enumerate(sizes):
+            if p == 0 and not n_back:  # nothing to OR with yet
+                torch.bitwise_and(m0[:k], w[:k], out=acc[:k])
+            else:
+                t = tmp[:k]
+                torch.bitwise_and(m0[start:start + k], w[start:start + k], out=t)
+                acc[:k].bitwise_or_(t)
+            start += k
+
+    # unpack: back to batch order, then each byte to 8 bools through the table
+    by = acc.view(torch.uint8).index_select(0, slot)  # (B, N, N, nb)
+    occ = tab["unpack"].index_select(0, by.view(-1).int()).view(torch.bool).view(B, N, N, nb * 8)
+    if nb * 8 != N:
+        occ = occ[..., :N].contiguous()
+
+    # free segments
+    if n_seg:
+        lo = n_term + n_back
+        _draw_segments(occ, shape[lo:lo + n_seg], rows[lo:lo + n_seg], C.GRID_SIZE / N)
+    return occ
 
 
 @torch.no_grad()
@@ -279,65 +462,23 @@ def draw_primitives(rows: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Ten
     if bool(((sid < 0) | (sid > C.ID_BACK_SUPPORT)).any()):
         bad = int(sid[(sid < 0) | (sid > C.ID_BACK_SUPPORT)][0])
         raise ShapeError(f"rows: expected draw IDs 0..18 (loops unrolled), got ID {bad}")
-    B, N, dev = rows.shape[0], size, rows.device
-    scale = C.GRID_SIZE / N
-    x = (torch.arange(N, device=dev, dtype=torch.float64) + 0.5) * scale  # voxel centres, reference units
-    mm = torch.bfloat16 if dev.type == "cpu" else torch.float16  # exact for 0/1 and counts <= 256
-
-    # term 1: mask(a0, a1) x interval(a2) for boxes, arms, sideboards, backs
-    box = torch.zeros_like(sid, dtype=torch.bool)
-    for i in _BOX_LIKE:
-        box |= sid == i
-    brows = _compact(rows, box)  # (B, P1, 8)
-    lo, hi = _bounds(brows)
-    lo, hi = lo.double(), hi.double()
-    m0 = _interval(lo[..., 0], hi[..., 0], x)
-    m1 = _interval(lo[..., 1], hi[..., 1], x)
-    m2 = _interval(lo[..., 2], hi[..., 2], x)  # (B, P1, N)
-    # the outer product straight in the GEMM's dtype: measured 1.75x faster than a bool
-    # AND followed by a conversion
-    m01 = m0.to(mm).unsqueeze(-1) * m1.to(mm).unsqueeze(-2)  # (B, P1, N, N)
-    backs = brows[..., 0] == C.ID_BACK
-    if bool(backs.any()):
-        m01[backs] = _back_mask(brows[backs], x).to(mm)
-    P1 = brows.shape[1]
-    # (N*N, P1) x (P1, N) per shape; the transposed operand is what the GEMM wants
-    occ = torch.bmm(m01.view(B, P1, N * N).transpose(1, 2), m2.to(mm))
-    occ = occ.view(B, N, N, N).to(torch.bool)
-
-    # term 2: interval(a0) x disc(a1, a2), only for the shapes that have discs
-    disc = torch.zeros_like(box)
-    for i in C.DISCS:
-        disc |= sid == i
-    if bool(disc.any()):
-        has = disc.any(1).nonzero(as_tuple=True)[0]
-        drows = _compact(rows[has], disc[has])  # (Bd, P2, 8)
-        Bd, P2 = drows.shape[:2]
-        flat = drows.view(-1, C.ROW_WIDTH)
-        live = flat[:, 0] != 0
-        d12 = torch.zeros(flat.shape[0], N, N, dtype=torch.bool, device=dev)
-        d12[live] = _disc_mask(flat[live], x)
-        h = (C.CENTER + drows[..., 1]).double()
-        d0 = _interval(h, h + drows[..., 4].double(), x).transpose(1, 2)  # (Bd, N, P2)
-        t2 = torch.bmm(d0.to(mm), d12.to(mm).view(Bd, P2, N * N)).view(Bd, N, N, N).to(torch.bool)
-        occ[has] |= t2
-
-    # term 3: free segments
-    seg = sid == C.ID_LINE
-    if bool(seg.any()):
-        b, p = seg.nonzero(as_tuple=True)
-        _draw_segments(occ, b, rows[b, p], scale)
-    return occ
+    b, p = (sid != 0).nonzero(as_tuple=True)
+    return _draw(rows[b, p], b, rows.shape[0], size)
 
 
 # ------------------------------------------------------------------ front door
-def _rows_of(programs: Sequence[Program], device) -> torch.Tensor:
-    unrolled = [unroll(p) for p in programs]
-    pmax = max([len(u) for u in unrolled] + [1])
-    out = np.zeros((len(unrolled), pmax, C.ROW_WIDTH), dtype=np.int64)
-    for i, u in enumerate(unrolled):
-        out[i, : len(u)] = u
-    return torch.from_numpy(out).to(device)
+def _rows_of(programs: Sequence[Program], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Programs -> flat unrolled rows (R, 8) and their shape index (R,)."""
+    rows: list[list[int]] = []
+    counts = []
+    for p in programs:
+        validate(p)
+        r = _unroll(p)
+        rows += r
+        counts.append(len(r))
+    flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64, count=C.ROW_WIDTH * len(rows))
+    shape = np.repeat(np.arange(len(counts)), counts)
+    return (torch.from_numpy(flat).view(-1, C.ROW_WIDTH).to(device), torch.from_numpy(shape).to(device))
 
 
 @torch.no_grad()
@@ -359,16 +500,20 @@ def execute(programs, *, size: int = C.GRID_SIZE, device: Device | None = None) 
         >>> int(execute(p).sum())
         16
     """
+    if not isinstance(size, int) or size < 1:
+        raise ShapeError(f"size: expected a positive int, got {size!r}")
     if isinstance(programs, np.ndarray):
         programs = torch.from_numpy(programs)
     if isinstance(programs, torch.Tensor):
         t = programs.to(device) if device is not None else programs
         if t.dim() == 3 and tuple(t.shape[1:]) == (C.NUM_STEPS, C.ROW_WIDTH):
             t = t.unsqueeze(0)  # one program
-        return draw_primitives(unroll_blocks(t), size=size)
+        rows, shape = _unroll_flat(t)
+        return _draw(rows, shape, t.shape[0], size)
     if isinstance(programs, tuple) and (not programs or isinstance(programs[0], (Draw, For))):
         programs = [programs]
     if not isinstance(programs, (list, tuple)):
         raise ProgramError(f"execute: expected programs or a blocks tensor, got {type(programs).__name__}")
     dev = torch.device(device) if device is not None else torch.device("cpu")
-    return draw_primitives(_rows_of(programs, dev), size=size)
+    rows, shape = _rows_of(programs, dev)
+    return _draw(rows, shape, len(programs), size)
