@@ -34,3 +34,23 @@ def pix3d_root() -> Path:
     if not PIX3D.is_dir():
         pytest.skip(f"real data not found at {PIX3D}")
     return PIX3D
+
+
+TINY_SET_SIZE = 64  # picture side of the tiny rendered set
+
+
+@pytest.fixture(scope="session")
+def rendered(tmp_path_factory) -> Path:
+    """A tiny rendered set (chair + table, 2 programs each, 2 views, 64 px, seed 0), made
+    once per session for the image-stage tests; skips where offscreen rendering is missing."""
+    from img2prog.render.dataset import RenderSetConfig, write_render_set
+    from img2prog.render.platform import RenderUnavailableError
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.getbasetemp() / "image-stage-tiny-set"
+    try:
+        write_render_set(root, RenderSetConfig(("chair", "table"), 2, views=2, size=TINY_SET_SIZE, seed=0),
+                         progress=False)
+    except RenderUnavailableError as e:
+        pytest.skip(f"offscreen rendering is unavailable here: {e}")
+    return root

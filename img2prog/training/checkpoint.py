@@ -58,3 +58,21 @@ def load_state(module: torch.nn.Module, state: dict, *, path: str | os.PathLike 
         if v.shape != own[k].shape:
             raise CheckpointError(f"{path}: weight {k} has shape {tuple(v.shape)}, the model expects {tuple(own[k].shape)}")
     module.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
+
+
+def load_model(path: str | os.PathLike, *, kind: str, train_config, model_config, network, device=None):
+    """A trained network from a checkpoint of ``kind``, in eval mode on ``device``.
+
+    The checkpoint's config is either a training config (``train_config.from_dict``,
+    whose ``model`` field builds the network) or a bare ``model_config``; a config that
+    builds no ``network`` raises :class:`CheckpointError` in one line.
+    """
+    ck = load_checkpoint(path, kind=kind)
+    conf = ck.get("config") or {}
+    try:
+        mcfg = train_config.from_dict(conf).model if "model" in conf else model_config.from_dict(conf)
+        model = network(mcfg)
+    except (TypeError, KeyError, ValueError) as e:
+        raise CheckpointError(f"{path}: its config does not describe {'an' if kind[0] in 'aeiou' else 'a'} {kind} network ({e})") from None
+    load_state(model, ck["model"], path=path)
+    return model.to(device or "cpu").eval()

@@ -210,16 +210,7 @@ def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = 
 
 def load_executor(path: str | Path, *, device=None) -> NeuralExecutor:
     """A trained executor from a checkpoint (``best.pt`` / ``last.pt``), in eval mode."""
-    from img2prog.training.checkpoint import load_checkpoint, load_state
+    from img2prog.training.checkpoint import load_model
 
-    from img2prog.core.errors import CheckpointError
-
-    ck = load_checkpoint(path, kind="executor")
-    conf = ck.get("config")
-    try:  # a training config (train_executor) or a bare model config
-        mcfg = ExecutorTrainConfig.from_dict(conf).model if "model" in conf else NeuralExecutorConfig.from_dict(conf)
-        model = NeuralExecutor(mcfg)
-    except (TypeError, KeyError, ValueError) as e:
-        raise CheckpointError(f"{path}: its config does not describe a neural executor ({e})") from None
-    load_state(model, ck["model"], path=path)
-    return model.to(device or "cpu").eval()
+    return load_model(path, kind="executor", train_config=ExecutorTrainConfig, model_config=NeuralExecutorConfig,
+                      network=NeuralExecutor, device=device)

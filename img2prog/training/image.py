@@ -398,25 +398,17 @@ def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False,
 
 
 # ---------------------------------------------------------------- loading
-def _load(path, kind: str, cfg_cls, model_cls, net_cls, device):
-    from img2prog.training.checkpoint import load_checkpoint, load_state
-
-    ck = load_checkpoint(path, kind=kind)
-    conf = ck.get("config") or {}
-    try:  # a training config or a bare model config
-        mcfg = cfg_cls.from_dict(conf).model if "model" in conf else model_cls.from_dict(conf)
-        model = net_cls(mcfg)
-    except (TypeError, KeyError, ValueError) as e:
-        raise CheckpointError(f"{path}: its config does not describe a {kind} network ({e})") from None
-    load_state(model, ck["model"], path=path)
-    return model.to(device or "cpu").eval()
-
-
 def load_sketch(path, *, device=None) -> SketchEstimator:
     """A trained sketch estimator from a checkpoint, in eval mode."""
-    return _load(path, "sketch", SketchTrainConfig, SketchConfig, SketchEstimator, device)
+    from img2prog.training.checkpoint import load_model
+
+    return load_model(path, kind="sketch", train_config=SketchTrainConfig, model_config=SketchConfig,
+                      network=SketchEstimator, device=device)
 
 
 def load_voxel_head(path, *, device=None) -> VoxelHead:
     """A trained voxel head from a checkpoint, in eval mode."""
-    return _load(path, "voxel", VoxelTrainConfig, VoxelHeadConfig, VoxelHead, device)
+    from img2prog.training.checkpoint import load_model
+
+    return load_model(path, kind="voxel", train_config=VoxelTrainConfig, model_config=VoxelHeadConfig,
+                      network=VoxelHead, device=device)

@@ -17,26 +17,6 @@ SIZE = 64  # the rendered pictures
 S = 32  # the batches (the tiny presets' network size)
 
 
-def tiny_set(tmp_path_factory):
-    """The tiny rendered set (chair + table, 2 programs each, 2 views, 64 px, seed 0),
-    rendered once per session: every image-stage test module asks for the same one."""
-    from img2prog.render.dataset import RenderSetConfig, write_render_set
-    from img2prog.render.platform import RenderUnavailableError
-
-    root = tmp_path_factory.getbasetemp() / "image-stage-tiny-set"
-    try:
-        write_render_set(root, RenderSetConfig(("chair", "table"), 2, views=2, size=SIZE, seed=0), progress=False)
-    except RenderUnavailableError as e:
-        pytest.skip(f"offscreen rendering is unavailable here: {e}")
-    return root
-
-
-@pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
-    torch.set_num_threads(1)
-    return tiny_set(tmp_path_factory)
-
-
 @pytest.fixture(scope="module")
 def pack(rendered):
     return pack_rendered(rendered, progress=False)

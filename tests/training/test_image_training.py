@@ -23,26 +23,6 @@ SKETCH_KEYS = {"step", "loss", "cpu_hours", "depth", "normal", "silhouette", "de
 VOXEL_KEYS = {"step", "loss", "cpu_hours", "true_sketch", "predicted_sketch"}
 
 
-def tiny_set(tmp_path_factory):
-    """The tiny rendered set (chair + table, 2 programs each, 2 views, 64 px, seed 0),
-    rendered once per session: every image-stage test module asks for the same one."""
-    from img2prog.render.dataset import RenderSetConfig, write_render_set
-    from img2prog.render.platform import RenderUnavailableError
-
-    root = tmp_path_factory.getbasetemp() / "image-stage-tiny-set"
-    try:
-        write_render_set(root, RenderSetConfig(("chair", "table"), 2, views=2, size=64, seed=0), progress=False)
-    except RenderUnavailableError as e:
-        pytest.skip(f"offscreen rendering is unavailable here: {e}")
-    return root
-
-
-@pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
-    torch.set_num_threads(1)
-    return tiny_set(tmp_path_factory)
-
-
 def _train_args(what, rendered, out, *more):
     return ["train", what, "--preset", "tiny", "--train-set", str(rendered), "--val-set", str(rendered),
             "--out", str(out), "--threads", "1", "--quiet", *map(str, more)]
