@@ -455,3 +455,22 @@ def test_map_pictures_known_answers():
     assert np.array_equal(normal_picture(n.transpose(1, 2, 0), mask), npic)
     assert np.array_equal(mask_picture(mask)[..., 0], np.where(mask, 255, 0))
     assert mask_picture(np.full((2, 2), 0.5))[0, 0, 0] == 128
+
+
+@pytest.mark.skipif(not all(shipped_weights(k).is_file() for k in ("sketch", "voxel")),
+                    reason="no shipped image-stage weights")
+def test_shipped_weights_on_a_real_photo(pix3d_root, tmp_path, capsys):
+    # Pix3D (Sun et al., CVPR 2018), CC BY 4.0: chair 0044 with its mask, and a bed without one
+    from img2prog.io.voxels import load_shape
+    from img2prog.reconstruct import ImageStage, reconstruct_photo
+
+    torch.set_num_threads(1)
+    stage = ImageStage.load()
+    res = reconstruct_photo(stage, pix3d_root / "img/chair/0044.png", mask=pix3d_root / "mask/chair/0044.png")
+    score = pix3d_scores([res["voxels"]], [load_shape(pix3d_root / "model/chair/IKEA_URBAN/voxel.mat")])
+    assert score["iou"] > 0.25 and score["cd"] < 0.2  # measured 0.365 / 0.114 when shipped
+    code, out, err = run(capsys, "reconstruct", pix3d_root / "img/bed/0001.png", "--out", tmp_path / "bed",
+                         "--threads", "1")
+    assert code == 0, err
+    assert "the predicted silhouette (no mask given)" in out
+    assert json.loads((tmp_path / "bed" / "info.json").read_text())["voxels_on"] > 100
