@@ -54,3 +54,14 @@ def rendered(tmp_path_factory) -> Path:
     except RenderUnavailableError as e:
         pytest.skip(f"offscreen rendering is unavailable here: {e}")
     return root
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A TCP port nobody listens on now, for torchrun's rendezvous in the DDP tests (a
+    fixed one clashes when two test runs share a machine)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -100,8 +100,8 @@ def test_bad_checkpoints(tmp_path):
         load_checkpoint(tmp_path / "none.pt")
 
 
-def test_ddp_two_processes(tmp_path):
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+def test_ddp_two_processes(tmp_path, free_port):
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(free_port),
            "-m", "img2prog.cli.main", "train", "generator", "--preset", "tiny", "--out", str(tmp_path), "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]

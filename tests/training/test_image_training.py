@@ -3,7 +3,6 @@ checkpoint loading errors, an overfit run, bad CLI inputs, DDP with two processe
 import dataclasses
 import json
 import os
-import socket
 import subprocess
 import sys
 
@@ -177,16 +176,10 @@ def test_bad_cli_input_one_line_exit_2(args, message, rendered, runs, tmp_path, 
 
 
 # ---------------------------------------------------------------- DDP
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_ddp_two_processes(rendered, runs, tmp_path):
+def test_ddp_two_processes(rendered, runs, tmp_path, free_port):
     # `runs` first: the set's pack cache exists, so the two ranks only read it.
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port()),
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(free_port),
            "-m", "img2prog.cli.main", *_train_args("sketch", rendered, out)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
