@@ -328,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from img2prog.core.memory import keep_freed_memory
+
+    keep_freed_memory()  # big per-batch tensors: reuse freed pages instead of faulting them in again
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
