@@ -239,7 +239,7 @@ class _SketchTask:
         self.cfg, self.dev = cfg, dev
         self.model = SketchEstimator(cfg.model).to(dev)
 
-    def loss(self, model, b):
+    def loss(self, model, b, g=None):  # g: the batch's generator (the sketch task draws nothing)
         from img2prog.losses.image import sketch_loss
 
         with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
@@ -363,7 +363,7 @@ def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False,
         g.manual_seed(int(np.random.default_rng([cfg.seed, info.rank, step]).integers(0, 2 ** 62)))
         idx = rows[torch.randint(len(rows), (cfg.batch,), generator=g)]
         b = image_batch(train, idx, size=cfg.model.size, augment=cfg.augment, generator=g, device=dev)
-        loss, parts = task.loss(ddp, b, g) if task.kind == "voxel" else task.loss(ddp, b)
+        loss, parts = task.loss(ddp, b, g)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)

@@ -21,13 +21,7 @@ TINY = NeuralExecutorConfig(grid=16, embed=8, hidden=16, code=16, channels=(8, 4
                             disc_anchors=2)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small ops: one thread is fastest, and far faster than two on a busy machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_model(device="cpu", dtype=torch.float32, **kw) -> NeuralExecutor:

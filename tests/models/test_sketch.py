@@ -16,12 +16,7 @@ SKETCH = SketchConfig(size=32, width=4, decoder=(8, 8, 4, 4, 4))
 HEAD = VoxelHeadConfig(size=32, grid=16, width=4, latent=8, channels=(8, 8, 4, 4))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    saved = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(saved)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _params(m: torch.nn.Module) -> int:
