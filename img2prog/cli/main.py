@@ -10,6 +10,7 @@ import json
 import sys
 from pathlib import Path
 
+from img2prog.core import constants as C
 from img2prog.core.errors import Img2ProgError, InputError
 
 
@@ -128,7 +129,7 @@ def cmd_bench(a) -> int:
 
         for bs in a.batch or [64]:
             print(json.dumps(bench_infer(batch=bs, count=a.count or 256, weights=a.weights,
-                                         device=_device(a.device), seed=a.seed)))
+                                         device=_device(a.device), seed=a.seed, refine=_refine(a))))
     else:
         from img2prog.cli.render_commands import bench_render
 
@@ -148,7 +149,9 @@ def cmd_evaluate(a) -> int:
         from img2prog.training.generator import evaluate_generator
 
         model = load_generator(a.weights, device=dev)
-        res = evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev, progress=not a.quiet)
+        res = evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev, progress=not a.quiet,
+                                 refine=_refine(a))
+        res = {"refine": _refine(a), **res}
     else:
         from img2prog.inference import load_neural_executor
         from img2prog.training.executor import evaluate_executor
@@ -165,11 +168,19 @@ def cmd_evaluate(a) -> int:
     return 0
 
 
+def _refine(a) -> int:
+    if a.refine is None:
+        return C.REFINE_SLOTS
+    if a.refine < 0:
+        raise InputError(f"--refine: expected a count >= 0, got {a.refine}")
+    return a.refine
+
+
 def cmd_infer(a) -> int:
     from img2prog.inference import infer_folder
 
     rows = infer_folder(a.shapes, a.out, weights=a.weights, device=_device(a.device), batch_size=a.batch_size,
-                        progress=not a.quiet, pictures=not a.no_png)
+                        progress=not a.quiet, pictures=not a.no_png, refine=_refine(a))
     ious = [r["iou"] for r in rows]
     print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
     return 0
@@ -190,16 +201,22 @@ def cmd_train(a) -> int:
     cfg = PRESETS[a.preset]
     over = {k: v for k, v in {"steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
                               "eval_every": a.eval_every, "eval_count": a.eval_count}.items() if v is not None}
-    image = {"train_set": a.train_set, "val_set": a.val_set, "sketch": a.sketch, "init": a.init}
+    image = {"train_set": a.train_set, "val_set": a.val_set, "sketch": a.sketch}
+    if a.init is not None:
+        if a.what == "sketch":
+            raise InputError("--init is an option of `train generator|executor|voxel`")
+        if not Path(a.init).is_file():
+            raise InputError(f"--init {a.init}: no such checkpoint")
+        over["init"] = str(a.init)
     if a.what in ("sketch", "voxel"):
-        if a.what == "sketch" and (a.sketch or a.init):
-            raise InputError("--sketch and --init are options of `train voxel`")
+        if a.what == "sketch" and a.sketch:
+            raise InputError("--sketch is an option of `train voxel`")
         for k in ("train_set", "val_set"):
             if image[k] is not None and not Path(image[k]).is_dir():
                 raise InputError(f"--{k.replace('_', '-')} {image[k]}: no such folder (make one with img2prog render-dataset)")
         over.update({k: str(v) for k, v in image.items() if v is not None and hasattr(cfg, k)})
     elif any(v is not None for v in image.values()):
-        raise InputError("--train-set, --val-set, --sketch and --init are options of `train sketch|voxel`")
+        raise InputError("--train-set, --val-set and --sketch are options of `train sketch|voxel`")
     cfg = dataclasses.replace(cfg, **over)
     if a.threads:
         import torch
@@ -210,6 +227,10 @@ def cmd_train(a) -> int:
 
 
 # ---------------------------------------------------------------- parser
+REFINE_HELP = (f"second choices tried for K argument slots per block, kept when they raise the IoU with "
+               f"the input (0: the network alone; default {C.REFINE_SLOTS})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="img2prog", description="Photos and voxel shapes of furniture to 3D shape programs.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -269,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--batch-size", type=int, default=64)
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
+    i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
 
@@ -278,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
     ev.add_argument("--seed", type=int, default=1_000_003, help="held-out stream (training never uses it)")
     ev.add_argument("--json", type=Path, help="also write the result here")
+    ev.add_argument("--refine", type=int, metavar="K", help="generator: " + REFINE_HELP)
     ev.add_argument("--threads", type=int)
     ev.add_argument("--device")
     ev.add_argument("--quiet", action="store_true")
@@ -298,7 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--train-set", type=Path, help="sketch/voxel: a rendered set (img2prog render-dataset)")
     t.add_argument("--val-set", type=Path, help="sketch/voxel: a held-out rendered set")
     t.add_argument("--sketch", type=Path, help="voxel: a sketch checkpoint whose predictions feed part of each batch")
-    t.add_argument("--init", type=Path, help="voxel: start from this voxel-head checkpoint's weights")
+    t.add_argument("--init", type=Path, help="generator / executor / voxel: start from the weights of this checkpoint "
+                   "(generator, executor: those whose names and shapes fit)")
     t.add_argument("--threads", type=int, help="torch CPU threads")
     t.add_argument("--device", help="cpu (default), cuda; under torchrun each rank takes its own")
     t.add_argument("--quiet", action="store_true")
@@ -307,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
     b.add_argument("what", choices=["executor", "infer", "render"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
+    b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
     b.add_argument("--count", type=int,
                    help="template programs (executor 1024, infer 256, render 200 split over chair and table)")
     b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")

@@ -25,6 +25,18 @@ ROW_WIDTH: int = 8
 """A statement row: ID + up to 7 arguments."""
 
 MAX_ARGS: int = ROW_WIDTH - 1
+
+ARG_MIN: int = -16
+ARG_MAX: int = 32
+"""Integer argument values the generator picks from (offsets from voxel 16 and sizes;
+every template argument lies in this range)."""
+ARG_BINS: int = ARG_MAX - ARG_MIN + 1
+
+REFINE_SLOTS: int = 6
+"""Default of ``--refine``: second choices tried for this many argument slots per block."""
+REFINE_MIN_P: float = 0.01
+"""Refinement tries a slot's second-choice value only when the generator gives it at
+least this probability."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.

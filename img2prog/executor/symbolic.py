@@ -187,6 +187,22 @@ def unroll(program: Program) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ vectorised unrolling
+def turn(period: torch.Tensor, copy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin (float64) of copy ``copy`` of a rotated segment whose loop has period
+    ``clamp(n, 3, 6)`` = ``period`` (int tensors), exactly as the executor turns it."""
+    cs = _tables(period.device)["turn"].index_select(0, period.long() * (C.MAX_FOR_TIMES + 1) + copy.long())
+    return cs[:, 0], cs[:, 1]
+
+
+def block_kind_codes(ids: torch.Tensor) -> torch.Tensor:
+    """(M, 3) int step IDs -> (M,) int64 block kind: 0 vacant or invalid, 1 ``[P, 0, 0]``,
+    2 ``[T, P, 0]``, 3 ``[T, T, P]``, 4 ``[R, P, 0]`` (the rules of
+    :func:`img2prog.dsl.encoding.block_kinds`, as one table lookup)."""
+    V = C.VOCAB_SIZE + 2
+    ids = ids.long().clamp(-1, C.VOCAB_SIZE) + 1
+    return _tables(ids.device)["kind"].index_select(0, (ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2])
+
+
 def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Vectorised unrolling of block programs into one flat list of primitive rows.
 
@@ -206,10 +222,7 @@ def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     B, K = blocks.shape[:2]
     blocks = blocks.long().reshape(B * K, C.NUM_STEPS * C.ROW_WIDTH)
     dev = blocks.device
-    tab = _tables(dev)
-    V = C.VOCAB_SIZE + 2
-    ids = blocks[:, ::C.ROW_WIDTH].clamp(-1, C.VOCAB_SIZE) + 1  # (BK, 3) step IDs
-    kind = tab["kind"].index_select(0, (ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2])
+    kind = block_kind_codes(blocks[:, ::C.ROW_WIDTH])
     n1 = blocks[:, 1].clamp(0, C.MAX_FOR_TIMES)
     inner = torch.where(kind == 3, blocks[:, C.ROW_WIDTH + 1].clamp(0, C.MAX_FOR_TIMES), 1)
     count = torch.where(kind >= 2, n1, 1) * inner * (kind != 0)
@@ -234,7 +247,7 @@ def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     seg = (rot & (rows[:, 0] == C.ID_LINE)).nonzero(as_tuple=True)[0]
     if seg.numel():
         period = n1.index_select(0, seg).clamp(3, 6)
-        cos, sin = tab["turn"].index_select(0, period * (C.MAX_FOR_TIMES + 1) + q.index_select(0, seg)).unbind(1)
+        cos, sin = turn(period, q.index_select(0, seg))
         r = rows.index_select(0, seg)
         dy = (r[:, 5] - r[:, 2]).double()
         dz = (r[:, 6] - r[:, 3]).double()

@@ -3,8 +3,15 @@
 For block k the encoder sees two channels, the target shape and the canvas the
 symbolic executor drew from blocks ``0..k-1``; the Block LSTM carries what was drawn;
 the Step LSTM emits the block's 3 steps, each a token over the 22 statement IDs and
-an argument row picked from a (22 x 7) argument matrix by that token.  A block whose
-first token is vacant (ID 0) ends the program.
+an argument row for that token.  A block whose first token is vacant (ID 0) ends the
+program.
+
+Arguments are classified, not regressed: each of the 7 slots gets logits over the
+integer values ``ARG_MIN..ARG_MAX`` from the step's state and the token's embedding
+(the reference regressed a 22 x 7 matrix with MSE; measured here, 87% of the wrong
+programs of a regressing generator had every token right and an argument off by one).
+The softmax expectation of the values is the continuous argument that guided
+adaptation feeds the neural executor.
 
 Training is teacher-forced and cheap (see :func:`teacher_canvases`): every block's
 canvas is computed for the whole batch in one executor pass, and all non-vacant
@@ -81,7 +88,9 @@ class ProgramGenerator(nn.Module):
         self.arg_embed = nn.Linear(C.MAX_ARGS, cfg.embed)
         self.step_lstm = nn.LSTMCell(cfg.hidden + 2 * cfg.embed, cfg.hidden)
         self.token_head = nn.Linear(cfg.hidden, C.VOCAB_SIZE)
-        self.arg_head = nn.Linear(cfg.hidden, C.VOCAB_SIZE * C.MAX_ARGS)  # the argument matrix
+        self.arg_classifier = nn.Sequential(
+            nn.Linear(cfg.hidden + cfg.embed, cfg.hidden), nn.ReLU(inplace=True),
+            nn.Linear(cfg.hidden, C.MAX_ARGS * C.ARG_BINS))
 
     # -- pieces
     def encode(self, target: torch.Tensor, canvas: torch.Tensor) -> torch.Tensor:
@@ -90,18 +99,22 @@ class ProgramGenerator(nn.Module):
         return self.encoder(x.contiguous(memory_format=torch.channels_last_3d))
 
     def _steps(self, ctx: torch.Tensor, prev_tok: torch.Tensor, prev_args: torch.Tensor, state):
-        """One Step-LSTM step for M blocks: -> (token logits (M, 22), args matrix (M, 22, 7), state)."""
+        """One Step-LSTM step for M blocks: -> (token logits (M, 22), state)."""
         inp = torch.cat([ctx, self.token_embed(prev_tok), self.arg_embed(prev_args / ARG_SCALE)], -1)
         h, c = self.step_lstm(inp, state)
-        logits = self.token_head(h)
-        args = self.arg_head(h).view(-1, C.VOCAB_SIZE, C.MAX_ARGS) * ARG_SCALE
-        return logits, args, (h, c)
+        return self.token_head(h), (h, c)
+
+    def _arg_logits(self, h: torch.Tensor, tok: torch.Tensor) -> torch.Tensor:
+        """(M, H) step state and (M,) token -> (M, 7, ARG_BINS) argument logits."""
+        x = torch.cat([h, self.token_embed(tok)], -1)
+        return self.arg_classifier(x).view(-1, C.MAX_ARGS, C.ARG_BINS)
 
     # -- teacher-forced training pass
     def forward(self, target: torch.Tensor, canvases: torch.Tensor, blocks: torch.Tensor,
                 live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Teacher-forced logits ``(B, K, 3, 22)`` and argument rows ``(B, K, 3, 7)`` (the
-        row of the teacher's token).  Only blocks where ``live`` (B, K) is set are encoded."""
+        """Teacher-forced token logits ``(B, K, 3, 22)`` and argument logits
+        ``(B, K, 3, 7, ARG_BINS)`` (for the teacher's token).  Only blocks where ``live``
+        (B, K) is set are encoded."""
         B, K = blocks.shape[:2]
         feats = target.new_zeros(B, K, self.cfg.feature, dtype=torch.float32)
         b, k = live.nonzero(as_tuple=True)
@@ -123,29 +136,35 @@ class ProgramGenerator(nn.Module):
         state = None
         out_logits, out_args = [], []
         for s in range(C.NUM_STEPS):
-            logits, amat, state = self._steps(ctx, prev_tok, prev_args, state)
+            logits, state = self._steps(ctx, prev_tok, prev_args, state)
             out_logits.append(logits)
-            out_args.append(amat.gather(1, tok[:, s, None, None].expand(-1, 1, C.MAX_ARGS)).squeeze(1))
+            out_args.append(self._arg_logits(state[0], tok[:, s]))
             prev_tok, prev_args = tok[:, s], args[:, s]
         logits = torch.stack(out_logits, 1).view(B, K, C.NUM_STEPS, C.VOCAB_SIZE)
-        pred_args = torch.stack(out_args, 1).view(B, K, C.NUM_STEPS, C.MAX_ARGS)
-        return logits, pred_args
+        arg_logits = torch.stack(out_args, 1).view(B, K, C.NUM_STEPS, C.MAX_ARGS, C.ARG_BINS)
+        return logits, arg_logits
 
     # -- inference
     @torch.no_grad()
-    def infer(self, target: torch.Tensor, *, soft: bool = False) -> dict[str, torch.Tensor]:
+    def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
         Args:
             target: (B, 1, N, N, N) float occupancy.
             soft: also return the token probabilities and unrounded arguments
                 (what guided adaptation feeds the neural executor).
+            refine: for up to this many of each block's least certain argument slots,
+                try the second-choice value and keep those that raise the IoU of the
+                canvas with the target (:func:`img2prog.executor.refine.refine_blocks`);
+                0 is the network alone.
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
-            ``probs`` (B, K, 3, 22) and ``args`` (B, K, 3, 7).
+            ``probs`` (B, K, 3, 22) and ``args`` (B, K, 3, 7), the expected argument
+            values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
+        from img2prog.executor.refine import refine_blocks
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -165,16 +184,29 @@ class ProgramGenerator(nn.Module):
             prev_tok = torch.full((B,), C.VOCAB_SIZE, dtype=torch.long, device=dev)
             prev_args = target.new_zeros(B, C.MAX_ARGS)
             state = None
+            alt_p = target.new_zeros(B, C.NUM_STEPS, C.MAX_ARGS)  # second choices, for refine
+            alt_v = torch.zeros(B, C.NUM_STEPS, C.MAX_ARGS, dtype=torch.long, device=dev)
             for s in range(C.NUM_STEPS):
-                logits, amat, state = self._steps(h, prev_tok, prev_args, state)
+                logits, state = self._steps(h, prev_tok, prev_args, state)
                 tok = logits.argmax(-1)
-                a = amat.gather(1, tok[:, None, None].expand(-1, 1, C.MAX_ARGS)).squeeze(1)
+                alog = self._arg_logits(state[0], tok).float()
+                a = alog.argmax(-1) + C.ARG_MIN
+                if refine:
+                    top = alog.softmax(-1).topk(2, -1)
+                    alt_p[:, s] = top.values[..., 1] * arg_mask(tok)
+                    alt_v[:, s] = top.indices[..., 1] + C.ARG_MIN
                 live = ~done
                 blocks[live, k, s, 0] = tok[live]
-                blocks[live, k, s, 1:] = a[live].round().long()
+                blocks[live, k, s, 1:] = a[live]
                 probs[live, k, s] = logits[live].softmax(-1)
-                raw[live, k, s] = a[live]
-                prev_tok, prev_args = tok, a
+                raw[live, k, s] = expected_args(alog[live]).to(raw.dtype)
+                prev_tok, prev_args = tok, a.to(target.dtype)
+            if refine:
+                p, i = alt_p.flatten(1).topk(min(refine, C.NUM_STEPS * C.MAX_ARGS), 1)
+                moves = torch.stack([torch.where(p >= C.REFINE_MIN_P, i // C.MAX_ARGS, -1), i % C.MAX_ARGS,
+                                     alt_v.flatten(1).gather(1, i)], -1)
+                blocks[:, k] = refine_blocks(target[:, 0] > 0.5, canvas[:, 0] > 0.5, _mask_unused(blocks[:, k]),
+                                             moves)
             done |= blocks[:, k, 0, 0] == C.ID_VACANT
             if bool(done.all()):
                 break
@@ -187,7 +219,18 @@ class ProgramGenerator(nn.Module):
 
 
 ARG_SCALE = 8.0
-"""Arguments enter and leave the networks divided by this (values span about +-16)."""
+"""Arguments enter the networks divided by this (values span about +-16)."""
+
+
+def expected_args(arg_logits: torch.Tensor) -> torch.Tensor:
+    """(..., ARG_BINS) argument logits -> (...) expected value (differentiable)."""
+    values = torch.arange(C.ARG_MIN, C.ARG_MAX + 1, device=arg_logits.device, dtype=arg_logits.dtype)
+    return arg_logits.softmax(-1) @ values
+
+
+def arg_classes(args: torch.Tensor) -> torch.Tensor:
+    """Integer argument values -> their class indices (clamped into ``ARG_MIN..ARG_MAX``)."""
+    return (args.long() - C.ARG_MIN).clamp(0, C.ARG_BINS - 1)
 
 _ARG_MASK = torch.tensor([[1] * n + [0] * (C.MAX_ARGS - n) for n in C.ARG_COUNTS], dtype=torch.bool)
 """(22, 7): which argument slots each statement ID uses."""

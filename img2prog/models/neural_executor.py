@@ -35,6 +35,16 @@ only IoU 0.66 single / 0.33 compound after 96k training blocks here):
   segments, rotated lines).  (An earlier soft OR of terms *and* deconvolutions let
   the terms die: pushed far below the deconvolutions, they got no gradient.)
 
+Loops (``unroll``, the default).  A block's For loop is unrolled before drawing: every
+copy becomes a single statement (the translation offsets added to the body's first
+three arguments, a rotated cross arm's direction stepped, a rotated segment's end point
+turned), the network draws each copy, and the copies are merged by a voxel-wise max of
+their logits.  So one network learns single statements only, and a loop of four legs is
+as exact as one leg (learned end to end, loops reached IoU 0.80 against 0.95 for single
+statements).  Which loop a block is comes from the argmax of its step tokens and the
+counts are rounded (both discrete); the arguments, offsets and end points stay
+differentiable (rotated end points are rounded with a straight-through gradient).
+
 A program is executed block by block and the blocks are merged by a voxel-wise max of
 their probabilities (:meth:`NeuralExecutor.execute_program`); vacant blocks are
 included and draw (almost) nothing.  Use the model in ``eval()`` mode there (BatchNorm).
@@ -73,6 +83,7 @@ class NeuralExecutorConfig:
     anchors: int = 16  # positions per axis (Anchors)
     disc_anchors: int = 4  # discs in the (a1, a2) plane
     factor_axes: tuple[int, ...] = (0, 2)  # the profile axis of each term (0: boxes, discs; 2: tilted backs)
+    unroll: bool = True  # loops unrolled into single statements before drawing
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -83,6 +94,7 @@ class NeuralExecutorConfig:
         d["channels"] = tuple(d["channels"])
         if "factor_axes" in d:
             d["factor_axes"] = tuple(d["factor_axes"])
+        d.setdefault("unroll", False)  # checkpoints from before unrolling drew loops whole
         return cls(**d)
 
     def check(self) -> None:
@@ -343,6 +355,20 @@ class NeuralExecutor(nn.Module):
 
     def _logits(self, tokens: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         probs = self._probs(tokens, args)
+        if not self.cfg.unroll:
+            return self._draw(probs, args)
+        cp, ca, owner = unroll_inputs(probs, args)
+        M, R = probs.shape[0], cp.shape[0]
+        idle = F.one_hot(torch.zeros(R, 2, dtype=torch.long, device=cp.device), C.VOCAB_SIZE).to(cp.dtype)
+        out = self._draw(torch.cat([cp[:, None], idle], 1), torch.cat([ca[:, None], ca.new_zeros(R, 2, C.MAX_ARGS)], 1))
+        if R == M:  # no loops: one copy per block, in block order
+            return out
+        flat = out.flatten(1)
+        merged = flat.new_zeros(M, flat.shape[1]).scatter_reduce(0, owner[:, None].expand_as(flat), flat, "amax",
+                                                                 include_self=False)
+        return merged.view(M, *out.shape[1:])
+
+    def _draw(self, probs: torch.Tensor, args: torch.Tensor) -> torch.Tensor:
         code = self.encode(probs, args)
         out = self.decode(code)
         if self.factor is not None:  # the terms' soft OR, plus the deconvolutions as a residual
@@ -388,6 +414,67 @@ class NeuralExecutor(nn.Module):
         return torch.sigmoid(logits).view(B, K, N, N, N).amax(1)
 
 
+def _straight_round(x: torch.Tensor) -> torch.Tensor:
+    return x + (x.round() - x).detach()
+
+
+def unroll_inputs(probs: torch.Tensor, args: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Unroll the loops of blocks into single statements, as the symbolic executor does.
+
+    Args:
+        probs: (M, 3, 22) step token probabilities (the block form is read off their argmax).
+        args: (M, 3, 7) arguments, voxel units.
+
+    Returns:
+        ``probs`` (R, 22) and ``args`` (R, 7) of the copies and ``owner`` (R,), the block
+        of each copy (block-major, every block at least one copy: a vacant or invalid
+        block, or a loop run 0 times, gets one vacant statement).
+    """
+    from img2prog.executor.symbolic import block_kind_codes, turn
+
+    M, dev = probs.shape[0], probs.device
+    ids = probs.argmax(-1)
+    kind = block_kind_codes(ids)
+    times = args[:, :2, 0].detach().round().clamp(0, C.MAX_FOR_TIMES).long()  # loop counts of steps 0, 1
+    inner = torch.where(kind == 3, times[:, 1], 1)
+    count = torch.where(kind >= 2, times[:, 0], 1) * inner
+    nothing = (kind == 0) | (count == 0)
+    count = count.clamp(min=1)
+    owner = torch.repeat_interleave(torch.arange(M, device=dev), count)
+    R = owner.shape[0]
+    q = torch.arange(R, device=dev) - (count.cumsum(0) - count).index_select(0, owner)  # copy index in its block
+    k, inn = kind.index_select(0, owner), inner.index_select(0, owner)
+    step = (k >= 2).long() + (k == 3).long()  # where the primitive sits
+    cp = probs[owner, step]
+    ca = args[owner, step]
+    prim = ids[owner, step]
+    # translations: copy (i, j) adds i * u + j * v to the first three arguments
+    trans = ((k == 2) | (k == 3)).to(ca.dtype)[:, None]
+    i, j = (q // inn).to(ca.dtype)[:, None], (q % inn).to(ca.dtype)[:, None]
+    shift = (i * args[owner, 0, 1:4] + j * args[owner, 1, 1:4] * (k == 3).to(ca.dtype)[:, None]) * trans
+    cols = [ca[:, :3] + shift, ca[:, 3:4], ca[:, 4:5], ca[:, 5:6], ca[:, 6:]]
+    rot = k == 4
+    qf = q.to(ca.dtype)
+    # rotated cross arm: the direction steps by dk per copy, read mod 4 (around [-0.5, 3.5))
+    arm = prim == C.ID_BASE_LINE
+    direction = ca[:, 5] + torch.where(rot & arm, qf * args[owner, 0, 1], 0.0)
+    cols[3] = torch.where(arm, torch.remainder(direction + 0.5, 4.0) - 0.5, ca[:, 5])[:, None]
+    # rotated segment: the second end point turns about the vertical through the first
+    seg = rot & (prim == C.ID_LINE)
+    if bool(seg.any()):  # turned in float64 by the executor's own table, so that ties round alike
+        cos, sin = turn(times[:, 0].index_select(0, owner).clamp(3, 6), q.clamp(max=C.MAX_FOR_TIMES))
+        y1, z1 = ca[:, 1].double(), ca[:, 2].double()
+        dy, dz = ca[:, 4].double() - y1, ca[:, 5].double() - z1
+        y2 = (y1 + _straight_round(dy * cos - dz * sin)).to(ca.dtype)
+        z2 = (z1 + _straight_round(dy * sin + dz * cos)).to(ca.dtype)
+        cols[2] = torch.where(seg, y2, ca[:, 4])[:, None]
+        cols[3] = torch.where(seg, z2, cols[3][:, 0])[:, None]
+    ca = torch.cat(cols, 1)
+    blank = nothing.index_select(0, owner)[:, None]
+    vacant = F.one_hot(torch.zeros(R, dtype=torch.long, device=dev), C.VOCAB_SIZE).to(cp.dtype)
+    return torch.where(blank, vacant, cp), torch.where(blank, 0.0, ca), owner
+
+
 def _voxel_shuffle(x: torch.Tensor) -> torch.Tensor:
     """(M, 8, n, n, n) phases -> (M, 1, 2n, 2n, 2n); phase ``4a + 2b + c`` fills the
     voxels ``(2i + a, 2j + b, 2k + c)``."""
@@ -396,4 +483,4 @@ def _voxel_shuffle(x: torch.Tensor) -> torch.Tensor:
     return x.reshape(M, 1, 2 * n, 2 * n, 2 * n)
 
 
-__all__ = ["Anchors", "FactorHead", "NeuralExecutor", "NeuralExecutorConfig", "voxel_centres"]
+__all__ = ["Anchors", "FactorHead", "NeuralExecutor", "NeuralExecutorConfig", "unroll_inputs", "voxel_centres"]

@@ -60,6 +60,18 @@ def load_state(module: torch.nn.Module, state: dict, *, path: str | os.PathLike 
     module.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
 
 
+def load_matching(module: torch.nn.Module, path: str | os.PathLike, *, kind: str) -> list[str]:
+    """Warm start: copy every tensor of the checkpoint at ``path`` whose name and shape
+    match ``module``'s; returns the names of the module's tensors left as they were."""
+    state = load_checkpoint(path, kind=kind)["model"]
+    own = module.state_dict()
+    fit = {k: v.to(own[k].dtype) for k, v in state.items() if k in own and v.shape == own[k].shape}
+    if not fit:
+        raise CheckpointError(f"{path}: no weight fits this model")
+    module.load_state_dict(fit, strict=False)
+    return sorted(set(own) - set(fit))
+
+
 def load_model(path: str | os.PathLike, *, kind: str, train_config, model_config, network, device=None):
     """A trained network from a checkpoint of ``kind``, in eval mode on ``device``.
 

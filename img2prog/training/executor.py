@@ -8,8 +8,6 @@ weights [1 empty, 5 occupied] (:func:`img2prog.losses.program.weighted_voxel_bce
 """
 from __future__ import annotations
 
-import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +17,6 @@ import torch
 from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
 from img2prog.training.config import TrainConfig
-from img2prog.training.schedule import warmup_cosine_lr
 
 
 @dataclass
@@ -36,6 +33,7 @@ class ExecutorTrainConfig(TrainConfig):
     per_program: int = 4  # blocks taken from each sampled program (sampling is the costly part)
     jitter: float = 0.2  # share of training blocks moved by up to +-2 voxels per axis
     pos_weight: float = 5.0
+    init: str = ""  # warm start: the weights of this executor checkpoint whose names and shapes fit
 
 
 PRESETS = {
@@ -125,87 +123,48 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.4f}"
 
 
+class _ExecutorTask:
+    kind = "executor"
+
+    def __init__(self, cfg: ExecutorTrainConfig, dev):
+        self.cfg, self.dev = cfg, dev
+        self.model = NeuralExecutor(cfg.model).to(dev)  # its convolutions are channels_last_3d
+
+    def batch(self, step: int, rank: int):
+        return training_batch(self.cfg, step, rank=rank, device=self.dev)
+
+    def loss(self, model, batch):
+        from img2prog.losses.program import weighted_voxel_bce
+
+        probs, args, target = batch
+        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            logits = model(probs, args)
+        return weighted_voxel_bce(logits.float(), target, pos_weight=self.cfg.pos_weight), {}
+
+    def evaluate(self):
+        c = self.cfg
+        m = evaluate_executor(self.model, count=c.eval_count, seed=c.eval_seed, empty_share=c.empty_share,
+                              categories=c.categories, device=self.dev)
+        return m, m["all"]["iou"] if m["all"]["iou"] is not None else -1.0
+
+    def line(self, m):
+        return "IoU " + " ".join(f"{k} {_fmt(m[k]['iou'])}" for k in ("single", "compound", "all", "empty"))
+
+
 def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = False, device=None,
                    progress: bool = True, log=print) -> dict:
     """Train (or resume) a neural executor; writes ``last.pt``, ``best.pt`` (kind
     ``"executor"``), ``config.json`` and ``log.jsonl`` into ``out``.  Runs under
     ``torchrun`` as DDP (one data stream per rank)."""
-    from tqdm import tqdm
-
-    from img2prog.core.errors import CheckpointError
-    from img2prog.io.atomic import atomic_write_text
-    from img2prog.losses.program import weighted_voxel_bce
-    from img2prog.training.checkpoint import load_checkpoint, load_state, save_checkpoint
     from img2prog.training.distributed import init_distributed, shutdown
+    from img2prog.training.loop import fit
 
     info = init_distributed(device)
-    dev = info.device
-    out = Path(out)
     torch.manual_seed(cfg.seed)
-    model = NeuralExecutor(cfg.model).to(dev)  # its convolutions are channels_last_3d
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, best, history = 0, -1.0, []
-    if resume and (out / "last.pt").exists():
-        ck = load_checkpoint(out / "last.pt", kind="executor")
-        saved = ExecutorTrainConfig.from_dict(ck["config"])
-        if saved.model != cfg.model:
-            raise CheckpointError(f"{out / 'last.pt'}: was trained with another architecture; use a new --out")
-        load_state(model, ck["model"], path=out / "last.pt")
-        opt.load_state_dict(ck["optim"])
-        start, best = int(ck["step"]), float(ck.get("best", -1.0))
-        log(f"resumed from {out / 'last.pt'} at step {start}")
-    ddp = model
-    if info.world > 1:
-        ddp = torch.nn.parallel.DistributedDataParallel(model)
-    if info.main:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1) + "\n")
-    bar = tqdm(total=cfg.steps, initial=start, desc="train executor", disable=not (progress and info.main),
-               dynamic_ncols=True)
-    t0, seen, metrics, run = time.time(), 0, {}, None
-    model.train()
-    for step in range(start, cfg.steps):
-        for g in opt.param_groups:
-            g["lr"] = warmup_cosine_lr(cfg, step)
-        probs, args, target = training_batch(cfg, step, rank=info.rank, device=dev)
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-            logits = ddp(probs, args)
-        loss = weighted_voxel_bce(logits.float(), target, pos_weight=cfg.pos_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-        opt.step()
-        seen += cfg.batch * info.world
-        lv = float(loss.detach())
-        run = lv if run is None else 0.98 * run + 0.02 * lv
-        bar.update(1)
-        bar.set_postfix(loss=f"{run:.4f}", lr=f"{warmup_cosine_lr(cfg, step):.1e}")
-        last = step + 1 == cfg.steps
-        if info.main and ((step + 1) % cfg.eval_every == 0 or last):
-            metrics = evaluate_executor(model, count=cfg.eval_count, seed=cfg.eval_seed,
-                                        empty_share=cfg.empty_share, categories=cfg.categories, device=dev)
-            metrics["step"] = step + 1
-            metrics["loss"] = run
-            metrics["hours"] = (time.time() - t0) / 3600
-            metrics["samples_per_s"] = seen / max(time.time() - t0, 1e-9)
-            history.append(metrics)
-            with open(out / "log.jsonl", "a") as f:
-                f.write(json.dumps(metrics) + "\n")
-            log(f"step {step + 1}: loss {run:.4f} IoU " + " ".join(
-                f"{k} {_fmt(metrics[k]['iou'])}" for k in ("single", "compound", "all", "empty"))
-                + f" ({metrics['samples_per_s']:.0f} samples/s)")
-            score = metrics["all"]["iou"]
-            if score is not None and score > best:
-                best = score
-                save_checkpoint(out / "best.pt", kind="executor", model=model.state_dict(),
-                                config=cfg.to_dict(), metrics=metrics, extra={"step": step + 1})
-        if info.main and ((step + 1) % cfg.ckpt_every == 0 or last):
-            save_checkpoint(out / "last.pt", kind="executor", model=model.state_dict(), config=cfg.to_dict(),
-                            metrics=metrics, extra={"step": step + 1, "optim": opt.state_dict(), "best": best})
-    bar.close()
-    shutdown(info)
-    return {"steps": cfg.steps, "samples_per_s": seen / max(time.time() - t0, 1e-9), "loss": run,
-            "metrics": metrics}
+    try:
+        return fit(cfg, _ExecutorTask(cfg, info.device), out, info=info, resume=resume, progress=progress, log=log)
+    finally:
+        shutdown(info)
 
 
 def load_executor(path: str | Path, *, device=None) -> NeuralExecutor:

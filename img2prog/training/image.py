@@ -14,8 +14,6 @@ the loss of a batch and the held-out evaluation.
 """
 from __future__ import annotations
 
-import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +27,6 @@ from img2prog.data.image_batches import ImageAugment, image_batch, pack_rendered
 from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, VoxelHeadConfig,
                                     sketch_to_voxel_input)
 from img2prog.training.config import TrainConfig
-from img2prog.training.schedule import warmup_cosine_lr
 
 __all__ = ["SketchTrainConfig", "VoxelTrainConfig", "PRESETS", "train_image", "evaluate_sketch",
            "evaluate_voxels", "load_sketch", "load_voxel_head"]
@@ -232,22 +229,43 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
 
 
 # ---------------------------------------------------------------- tasks
-class _SketchTask:
+class _ImageTask:
+    """What both image tasks share: the packed sets and the batches drawn from them."""
+
+    def _data(self, cfg: ImageTrainConfig, dev, progress: bool) -> None:
+        self.train = pack_rendered(cfg.train_set, progress=progress)
+        self.val = pack_rendered(cfg.val_set, progress=progress) if cfg.val_set else None
+        self.rows = _select(self.train, cfg.categories)
+
+    def batch(self, step: int, rank: int):
+        c = self.cfg
+        g = torch.Generator()
+        g.manual_seed(int(np.random.default_rng([c.seed, rank, step]).integers(0, 2 ** 62)))
+        idx = self.rows[torch.randint(len(self.rows), (c.batch,), generator=g)]
+        return image_batch(self.train, idx, size=c.model.size, augment=c.augment, generator=g, device=self.dev), g
+
+    def evaluate(self):
+        return None if self.val is None else self._evaluate(self.val)
+
+
+class _SketchTask(_ImageTask):
     kind = "sketch"
 
-    def __init__(self, cfg: SketchTrainConfig, dev):
+    def __init__(self, cfg: SketchTrainConfig, dev, progress: bool = False):
         self.cfg, self.dev = cfg, dev
         self.model = SketchEstimator(cfg.model).to(dev)
+        self._data(cfg, dev, progress)
 
-    def loss(self, model, b, g=None):  # g: the batch's generator (the sketch task draws nothing)
+    def loss(self, model, batch):
         from img2prog.losses.image import sketch_loss
 
+        b, _ = batch  # (the sketch task draws no noise of its own)
         with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
             pred = model(b["rgb"])
         return sketch_loss(pred, b, depth_weight=self.cfg.depth_weight, normal_weight=self.cfg.normal_weight,
                            silhouette_weight=self.cfg.silhouette_weight)
 
-    def evaluate(self, val):
+    def _evaluate(self, val):
         r = evaluate_sketch(self.model, val, count=self.cfg.eval_count, categories=self.cfg.categories, device=self.dev)
         return r, r["silhouette_iou"] - r["depth_rel"] - r["normal_deg"] / 90.0  # higher is better
 
@@ -256,17 +274,16 @@ class _SketchTask:
                 f"silhouette IoU {r['silhouette_iou']:.3f}")
 
 
-class _VoxelTask:
+class _VoxelTask(_ImageTask):
     kind = "voxel"
 
-    def __init__(self, cfg: VoxelTrainConfig, dev):
+    def __init__(self, cfg: VoxelTrainConfig, dev, progress: bool = False):
         self.cfg, self.dev = cfg, dev
         self.model = VoxelHead(cfg.model).to(dev)
-        if cfg.init:
-            self.model.load_state_dict(load_voxel_head(cfg.init).state_dict())
         self.sketch = load_sketch(cfg.sketch, device=dev) if cfg.sketch else None
         if self.sketch is not None and self.sketch.cfg.size != cfg.model.size:
             raise CheckpointError(f"{cfg.sketch}: makes {self.sketch.cfg.size}px sketches, the head takes {cfg.model.size}")
+        self._data(cfg, dev, progress)
 
     def _noisy(self, b, g):
         """True sketches with the flaws of predicted ones: noise, a mask off by a pixel."""
@@ -281,9 +298,10 @@ class _VoxelTask:
                              dim=1, eps=1e-6)
         return sketch_to_voxel_input(depth, normal, mask)
 
-    def loss(self, model, b, g=None):
+    def loss(self, model, batch):
         from img2prog.losses.image import voxel_loss
 
+        b, g = batch
         x = self._noisy(b, g)
         if self.sketch is not None and self.cfg.predicted_share > 0:
             k = int(round(self.cfg.predicted_share * len(x)))
@@ -297,7 +315,7 @@ class _VoxelTask:
         loss = voxel_loss(logits, target, pos_weight=self.cfg.pos_weight)
         return loss, {}
 
-    def evaluate(self, val):
+    def _evaluate(self, val):
         r = evaluate_voxels(self.model, val, sketch=self.sketch, count=self.cfg.eval_count, cd_count=50,
                             categories=self.cfg.categories, device=self.dev)
         return r, r.get("predicted_sketch", r["true_sketch"])["iou"]
@@ -307,94 +325,26 @@ class _VoxelTask:
                         for k, v in r.items())
 
 
-# ---------------------------------------------------------------- the loop
+# ---------------------------------------------------------------- the entry point
 def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False, device=None,
                 progress: bool = True, log=print) -> dict:
     """Train (or resume) a sketch estimator (:class:`SketchTrainConfig`) or a voxel head
     (:class:`VoxelTrainConfig`); writes ``last.pt``, ``best.pt`` (kind ``"sketch"`` /
-    ``"voxel"``; without a ``val_set``, the last weights), ``config.json`` and ``log.jsonl`` into ``out``.  DDP under torchrun:
-    each rank draws its own batches."""
-    from tqdm import tqdm
-
-    from img2prog.io.atomic import atomic_write_text
-    from img2prog.training.checkpoint import load_checkpoint, load_state, save_checkpoint
+    ``"voxel"``; without a ``val_set``, the last weights), ``config.json`` and
+    ``log.jsonl`` into ``out``.  DDP under torchrun: each rank draws its own batches."""
     from img2prog.training.distributed import init_distributed, shutdown
+    from img2prog.training.loop import fit
 
     if not cfg.train_set:
         raise InputError("no training set: give --train-set (a folder from img2prog render-dataset)")
     info = init_distributed(device)
-    dev = info.device
-    out = Path(out)
     torch.manual_seed(cfg.seed)
-    task = (_SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask)(cfg, dev)
-    model = task.model
-    train = pack_rendered(cfg.train_set, progress=progress and info.main)
-    val = pack_rendered(cfg.val_set, progress=progress and info.main) if cfg.val_set else None
-    rows = _select(train, cfg.categories)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, best, seen_before = 0, -float("inf"), 0
-    if resume and (out / "last.pt").exists():
-        ck = load_checkpoint(out / "last.pt", kind=task.kind)
-        saved = type(cfg).from_dict(ck["config"])
-        if saved.model != cfg.model:
-            raise CheckpointError(f"{out / 'last.pt'}: was trained with another architecture; use a new --out")
-        load_state(model, ck["model"], path=out / "last.pt")
-        opt.load_state_dict(ck["optim"])
-        start, best = int(ck["step"]), float(ck.get("best", best))
-        seen_before = float(ck.get("cpu_hours", 0.0))
-        log(f"resumed from {out / 'last.pt'} at step {start}")
-    ddp = torch.nn.parallel.DistributedDataParallel(model) if info.world > 1 else model
-    if info.main:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1) + "\n")
-    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {task.kind}", disable=not (progress and info.main),
-               dynamic_ncols=True)
-    t0, run, metrics = time.time(), None, {}
-    threads = torch.get_num_threads() * info.world
-
-    def cpu_hours():  # wall time x threads in use: what the run cost on these CPUs
-        return seen_before + (time.time() - t0) * threads / 3600
-
-    model.train()
-    for step in range(start, cfg.steps):
-        for grp in opt.param_groups:
-            grp["lr"] = warmup_cosine_lr(cfg, step)
-        g = torch.Generator()
-        g.manual_seed(int(np.random.default_rng([cfg.seed, info.rank, step]).integers(0, 2 ** 62)))
-        idx = rows[torch.randint(len(rows), (cfg.batch,), generator=g)]
-        b = image_batch(train, idx, size=cfg.model.size, augment=cfg.augment, generator=g, device=dev)
-        loss, parts = task.loss(ddp, b, g)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-        opt.step()
-        lv = float(loss.detach())
-        run = lv if run is None else 0.98 * run + 0.02 * lv
-        bar.update(1)
-        bar.set_postfix(loss=f"{run:.4f}", lr=f"{warmup_cosine_lr(cfg, step):.1e}")
-        last = step + 1 == cfg.steps
-        if info.main and val is not None and ((step + 1) % cfg.eval_every == 0 or last):
-            metrics, score = task.evaluate(val)
-            metrics = {"step": step + 1, "loss": run, "cpu_hours": cpu_hours(), **parts, **metrics}
-            with open(out / "log.jsonl", "a") as f:
-                f.write(json.dumps(metrics) + "\n")
-            log(f"step {step + 1}: loss {run:.4f} " + task.line({k: v for k, v in metrics.items()
-                                                                  if k not in ("step", "loss", "cpu_hours", *parts)})
-                + f" ({metrics['cpu_hours']:.2f} CPU-h)")
-            if score > best:
-                best = score
-                save_checkpoint(out / "best.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
-                                metrics=metrics, extra={"step": step + 1})
-        if info.main and val is None and last:  # no held-out set: the last weights are the best we know
-            save_checkpoint(out / "best.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
-                            metrics={}, extra={"step": step + 1})
-        if info.main and ((step + 1) % cfg.ckpt_every == 0 or last):
-            save_checkpoint(out / "last.pt", kind=task.kind, model=model.state_dict(), config=cfg.to_dict(),
-                            metrics=metrics, extra={"step": step + 1, "optim": opt.state_dict(), "best": best,
-                                                    "cpu_hours": cpu_hours()})
-    bar.close()
-    shutdown(info)
-    return {"steps": cfg.steps, "loss": run, "cpu_hours": cpu_hours(), "metrics": metrics}
+    try:
+        task = (_SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask)(cfg, info.device,
+                                                                                  progress and info.main)
+        return fit(cfg, task, out, info=info, resume=resume, progress=progress, log=log)
+    finally:
+        shutdown(info)
 
 
 # ---------------------------------------------------------------- loading

@@ -5,10 +5,12 @@ import sys
 import pytest
 import torch
 
+from img2prog.core import constants as C
 from img2prog.core.errors import CheckpointError, ShapeError
 from img2prog.data.programs import sample_blocks
 from img2prog.executor import execute
 from img2prog.losses.program import generator_loss
+from img2prog.metrics.shape import iou_batch
 from img2prog.models.generator import GeneratorConfig, ProgramGenerator, teacher_canvases
 from img2prog.training.checkpoint import load_checkpoint, save_checkpoint
 from img2prog.training.generator import PRESETS, train_generator
@@ -39,11 +41,16 @@ def test_shapes_over_batch_sizes(B, device):
     canv, live = teacher_canvases(b, size=16)
     target = execute(b, size=16).unsqueeze(1).float()
     logits, args = model(target, canv.unsqueeze(2), b, live)
-    assert logits.shape == (B, 10, 3, 22) and args.shape == (B, 10, 3, 7)
+    assert logits.shape == (B, 10, 3, 22) and args.shape == (B, 10, 3, 7, C.ARG_BINS)
     out = model.eval().infer(target, soft=True)
     assert out["blocks"].shape == (B, 10, 3, 8) and out["blocks"].dtype == torch.long
     assert out["probs"].shape == (B, 10, 3, 22) and out["args"].shape == (B, 10, 3, 7)
     assert torch.allclose(out["probs"][:, 0].sum(-1), torch.ones(B, 3, device=device))
+    refined = model.infer(target, refine=4)["blocks"]
+    assert refined.shape == (B, 10, 3, 8) and refined.dtype == torch.long
+    # refinement only ever raises the IoU of the first block's drawing with the target
+    first = lambda b: iou_batch(target[:, 0] > 0.5, execute(b[:, :1], size=16))  # noqa: E731
+    assert bool((first(refined) >= first(out["blocks"]) - 1e-6).all())
 
 
 def test_infer_checks_the_grid():
@@ -54,7 +61,7 @@ def test_infer_checks_the_grid():
 def test_loss_decreases_on_a_tiny_overfit_set():
     torch.manual_seed(0)
     model = ProgramGenerator(TINY)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     b = batch(4, seed=3)
     canv, live = teacher_canvases(b, size=16)
     target = execute(b, size=16).unsqueeze(1).float()

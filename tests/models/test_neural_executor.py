@@ -280,3 +280,45 @@ def test_corrupt_and_foreign_checkpoints(tmp_path):
     save_checkpoint(tmp_path / "cfg.pt", kind="executor", model=model.state_dict(), config={"nonsense": 1})
     with pytest.raises(CheckpointError, match="config"):
         load_executor(tmp_path / "cfg.pt")
+
+
+# ------------------------------------------------------------------ loops
+def test_unroll_inputs_matches_the_symbolic_unrolling():
+    from img2prog.executor.symbolic import unroll_blocks
+    from img2prog.models.neural_executor import unroll_inputs
+
+    blocks = some_blocks(400, seed=4, empty_share=0.1)
+    tok, args = clean_inputs(blocks)
+    cp, ca, owner = unroll_inputs(torch.nn.functional.one_hot(tok, C.VOCAB_SIZE).float(), args)
+    assert torch.equal(torch.bincount(owner, minlength=len(blocks)).clamp(max=1), torch.ones(len(blocks)).long())
+    mine = torch.cat([cp.argmax(-1, keepdim=True), ca.round().long()], 1)
+    ref = unroll_blocks(blocks[:, None])  # (M, P, 8), padded with ID 0
+    for m in range(len(blocks)):
+        want = ref[m][ref[m, :, 0] != 0].clone()
+        want[want[:, 0] == C.ID_BASE_LINE, 6] %= 4  # the arm's direction, read mod 4
+        got = mine[owner == m]
+        got = got[got[:, 0] != 0]
+        assert torch.equal(got, want), (m, blocks[m])
+    assert (block_kind_names(blocks) == "compound").sum() > 100 and len(owner) > len(blocks)
+
+
+def test_a_loop_is_the_max_of_its_copies():
+    model = tiny_model()
+    block = torch.zeros(1, 3, 8, dtype=torch.long)
+    block[0, 0] = torch.tensor([C.ID_TRANSLATE, 3, 0, 4, 2, 0, 0, 0])
+    block[0, 1] = torch.tensor([C.ID_LEG_CUBOID, -16, -8, -8, 10, 2, 2, 0])
+    copies = torch.zeros(3, 3, 8, dtype=torch.long)
+    for k in range(3):
+        copies[k, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, -8 + 4 * k, -8 + 2 * k, 10, 2, 2, 0])
+    torch.testing.assert_close(model(*clean_inputs(block))[0], model(*clean_inputs(copies)).amax(0))
+    # the offsets are differentiable, the loop count is not
+    tok, args = clean_inputs(block)
+    args.requires_grad_()
+    model(tok, args).sum().backward()
+    assert args.grad[0, 0, 1:4].abs().sum() > 0 and args.grad[0, 0, 0] == 0
+
+
+def test_executors_saved_before_unrolling_load_as_they_were():
+    d = TINY.to_dict()
+    del d["unroll"]
+    assert NeuralExecutorConfig.from_dict(d).unroll is False and TINY.unroll is True
