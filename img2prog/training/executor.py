@@ -156,15 +156,10 @@ def train_executor(cfg: ExecutorTrainConfig, out: str | Path, *, resume: bool = 
     """Train (or resume) a neural executor; writes ``last.pt``, ``best.pt`` (kind
     ``"executor"``), ``config.json`` and ``log.jsonl`` into ``out``.  Runs under
     ``torchrun`` as DDP (one data stream per rank)."""
-    from img2prog.training.distributed import init_distributed, shutdown
-    from img2prog.training.loop import fit
+    from img2prog.training.loop import run
 
-    info = init_distributed(device)
-    torch.manual_seed(cfg.seed)
-    try:
-        return fit(cfg, _ExecutorTask(cfg, info.device), out, info=info, resume=resume, progress=progress, log=log)
-    finally:
-        shutdown(info)
+    return run(cfg, lambda dev, _: _ExecutorTask(cfg, dev), out, resume=resume, device=device, progress=progress,
+               log=log)
 
 
 def load_executor(path: str | Path, *, device=None) -> NeuralExecutor:

@@ -120,12 +120,7 @@ def train_generator(cfg: GeneratorTrainConfig, out: str | Path, *, resume: bool 
     """Train (or resume) a generator; writes ``last.pt``, ``best.pt`` (best exact share +
     IoU on the periodic held-out check), ``config.json`` and ``log.jsonl`` into ``out``.
     Runs under ``torchrun`` as DDP (one data stream per rank)."""
-    from img2prog.training.distributed import init_distributed, shutdown
-    from img2prog.training.loop import fit
+    from img2prog.training.loop import run
 
-    info = init_distributed(device)
-    torch.manual_seed(cfg.seed)
-    try:
-        return fit(cfg, _GeneratorTask(cfg, info.device), out, info=info, resume=resume, progress=progress, log=log)
-    finally:
-        shutdown(info)
+    return run(cfg, lambda dev, _: _GeneratorTask(cfg, dev), out, resume=resume, device=device, progress=progress,
+               log=log)

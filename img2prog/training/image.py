@@ -332,19 +332,13 @@ def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False,
     (:class:`VoxelTrainConfig`); writes ``last.pt``, ``best.pt`` (kind ``"sketch"`` /
     ``"voxel"``; without a ``val_set``, the last weights), ``config.json`` and
     ``log.jsonl`` into ``out``.  DDP under torchrun: each rank draws its own batches."""
-    from img2prog.training.distributed import init_distributed, shutdown
-    from img2prog.training.loop import fit
+    from img2prog.training.loop import run
 
     if not cfg.train_set:
         raise InputError("no training set: give --train-set (a folder from img2prog render-dataset)")
-    info = init_distributed(device)
-    torch.manual_seed(cfg.seed)
-    try:
-        task = (_SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask)(cfg, info.device,
-                                                                                  progress and info.main)
-        return fit(cfg, task, out, info=info, resume=resume, progress=progress, log=log)
-    finally:
-        shutdown(info)
+    task = _SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask
+    return run(cfg, lambda dev, show: task(cfg, dev, show), out, resume=resume, device=device, progress=progress,
+               log=log)
 
 
 # ---------------------------------------------------------------- loading

@@ -31,6 +31,21 @@ class Task(Protocol):
     def line(self, metrics: dict) -> str: ...
 
 
+def run(cfg, make_task, out: str | Path, *, resume: bool = False, device=None, progress: bool = True,
+        log=print) -> dict:
+    """Set up the process group (DDP under torchrun), seed, build the task with
+    ``make_task(device, progress)`` and :func:`fit` it; the process group is always shut down."""
+    from img2prog.training.distributed import init_distributed, shutdown
+
+    info = init_distributed(device)
+    torch.manual_seed(cfg.seed)
+    try:
+        task = make_task(info.device, progress and info.main)
+        return fit(cfg, task, out, info=info, resume=resume, progress=progress, log=log)
+    finally:
+        shutdown(info)
+
+
 def fit(cfg, task: Task, out: str | Path, *, info, resume: bool = False, progress: bool = True,
         log=print) -> dict:
     """Train ``task.model`` for ``cfg.steps`` steps (or resume), writing ``last.pt``,

@@ -113,3 +113,23 @@ def test_ddp_two_processes(tmp_path, free_port):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     assert load_checkpoint(tmp_path / "last.pt")["step"] == 2
+
+
+def test_warm_start_takes_the_weights_that_fit(tmp_path):
+    import dataclasses
+
+    from img2prog.training.checkpoint import load_matching
+
+    cfg = PRESETS["tiny"]
+    train_generator(cfg, tmp_path / "a", progress=False, log=lambda *_: None)
+    src = load_checkpoint(tmp_path / "a" / "best.pt")["model"]
+    other = ProgramGenerator(dataclasses.replace(cfg.model, embed=cfg.model.embed + 2))
+    fresh = load_matching(other, tmp_path / "a" / "best.pt", kind="generator")
+    assert "token_embed.weight" in fresh and "encoder.stem.0.weight" not in fresh
+    torch.testing.assert_close(other.state_dict()["encoder.stem.0.weight"], src["encoder.stem.0.weight"])
+    msgs = []
+    train_generator(dataclasses.replace(cfg, init=str(tmp_path / "a" / "best.pt")), tmp_path / "b",
+                    progress=False, log=msgs.append)
+    assert any(m.startswith("warm start from") and m.endswith("new: none") for m in msgs), msgs
+    with pytest.raises(CheckpointError, match="holds a 'generator' checkpoint, expected 'executor'"):
+        load_matching(other, tmp_path / "a" / "best.pt", kind="executor")
