@@ -71,8 +71,9 @@ def test_shipped_generator_infers_a_template_shape():
     model = load_generator()
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, 8, [424242])
     target = execute(torch.from_numpy(blocks))
-    pred = execute(model.infer(target.unsqueeze(1).float())["blocks"])
-    assert float(iou_batch(target, pred).mean()) >= 0.9
+    alone = float(iou_batch(target, execute(model.infer(target.unsqueeze(1).float())["blocks"])).mean())
+    refined = float(iou_batch(target, execute(model.infer(target.unsqueeze(1).float(), refine=6)["blocks"])).mean())
+    assert alone >= 0.9 and refined >= 0.97  # 5,000 held-out shapes: 0.952 and 0.990 when shipped
 
 
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")
@@ -80,5 +81,8 @@ def test_shipped_neural_executor_draws_held_out_blocks():
     from img2prog.inference import load_neural_executor
     from img2prog.training.executor import evaluate_executor
 
-    res = evaluate_executor(load_neural_executor(), count=200, seed=31337)
-    assert res["single"]["iou"] >= 0.9 and res["empty"]["iou"] == 1.0
+    model = load_neural_executor()
+    assert model.cfg.unroll
+    res = evaluate_executor(model, count=200, seed=31337)
+    # 30,000 held-out blocks: 0.974 / 0.931 when shipped
+    assert res["single"]["iou"] >= 0.93 and res["compound"]["iou"] >= 0.85 and res["empty"]["iou"] == 1.0

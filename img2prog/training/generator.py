@@ -40,8 +40,10 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
-    Returns exact-program share, token accuracy over the live steps, and mean IoU of
-    the symbolically executed prediction, overall and per category; ``refine`` as in
+    Returns the share of exactly right programs, the share whose execution equals the
+    target voxel for voxel (a part hidden inside another leaves its size ambiguous, so
+    some right shapes come from other programs), token accuracy over the live steps, and
+    mean IoU of the symbolically executed prediction, overall and per category; ``refine`` as in
     :meth:`ProgramGenerator.infer`.
     """
     from tqdm import tqdm
@@ -55,7 +57,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     model.eval()
     N = model.cfg.grid
     blocks, cats = sample_blocks({c: 1.0 for c in categories}, count, seed)
-    stats = {c: {"n": 0, "exact": 0, "tok_ok": 0, "tok_n": 0, "iou": 0.0} for c in ["all", *categories]}
+    stats = {c: {"n": 0, "exact": 0, "voxel_exact": 0, "tok_ok": 0, "tok_n": 0, "iou": 0.0}
+             for c in ["all", *categories]}
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
         gt = torch.from_numpy(blocks[s:s + batch]).to(device)
         target = execute(gt, size=N)
@@ -64,12 +67,15 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
         tok_ok = ((pred[..., 0] == gt[..., 0]) & live[..., None]).sum((1, 2))
         tok_n = live.sum(1) * C.NUM_STEPS
         exact = (pred == gt).flatten(1).all(1)
-        ious = iou_batch(target, execute(pred, size=N))
+        drawn = execute(pred, size=N)
+        same = (drawn == target).flatten(1).all(1)
+        ious = iou_batch(target, drawn)
         for i, cat in enumerate(cats[s:s + batch]):
             for key in ("all", cat):
                 st = stats[key]
                 st["n"] += 1
                 st["exact"] += int(exact[i])
+                st["voxel_exact"] += int(same[i])
                 st["tok_ok"] += int(tok_ok[i])
                 st["tok_n"] += int(tok_n[i])
                 st["iou"] += float(ious[i])
@@ -77,8 +83,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     out = {}
     for key, st in stats.items():
         n = max(st["n"], 1)
-        out[key] = {"shapes": st["n"], "exact": st["exact"] / n, "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1),
-                    "iou": st["iou"] / n}
+        out[key] = {"shapes": st["n"], "exact": st["exact"] / n, "voxel_exact": st["voxel_exact"] / n,
+                    "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n}
     return out
 
 
