@@ -45,34 +45,34 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
     base_i = (tgt & cnv).flatten(1).sum(1).float()
     base_u = (tgt | cnv).flatten(1).sum(1).float()
 
-    def count(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # |a & b| over the last 3 dims
-        return (a & b).flatten(2).view(torch.uint8).sum(2, dtype=torch.int32).float()  # bytes: 2x faster
+    def score(blocks: torch.Tensor, r: torch.Tensor) -> torch.Tensor:  # (Q, 3, 8) blocks of shapes r
+        occ = execute(blocks[:, None], size=N)
 
-    def score(occ: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:  # occ (L, Q, N, N, N)
-        inter = base_i[rows, None] + count(occ, gain[rows, None])
-        union = base_u[rows, None] + count(occ, outside[rows, None])
-        return inter / union.clamp(min=1)
+        def count(mask: torch.Tensor) -> torch.Tensor:  # |occ & mask|, summed as bytes (2x faster than bools)
+            return (occ & mask[r]).flatten(1).view(torch.uint8).sum(1, dtype=torch.int32).float()
+
+        return (base_i[r] + count(gain)) / (base_u[r] + count(outside)).clamp(min=1)
 
     blk, mv = block[live], moves[live].clone()
     rows = torch.arange(len(live), device=block.device)
-    cur = score(execute(blk[:, None], size=N)[:, None], rows)[:, 0]
-    q = torch.arange(P, device=block.device)
+    cur = score(blk, rows)
     for _ in range(P):
-        b, m = blk[rows], mv[rows]
-        ok = m[..., 0] >= 0
-        cand = b[:, None].repeat(1, P, 1, 1)
-        step, slot = m[..., 0].clamp(min=0), m[..., 1]
-        cand[torch.arange(len(rows), device=b.device)[:, None], q, step, 1 + slot] = torch.where(
-            ok, m[..., 2], cand[torch.arange(len(rows), device=b.device)[:, None], q, step, 1 + slot])
-        occ = torch.zeros(len(rows), P, N, N, N, dtype=torch.bool, device=b.device)
-        occ[ok] = execute(cand[ok][:, None], size=N)
-        sc = torch.where(ok, score(occ, rows), -1.0)
+        li, pi = (mv[rows, :, 0] >= 0).nonzero(as_tuple=True)  # the untried proposals
+        if not li.numel():
+            break
+        m = mv[rows[li], pi]
+        cand = blk[rows[li]].clone()
+        cand[torch.arange(len(li), device=cand.device), m[:, 0], 1 + m[:, 1]] = m[:, 2]
+        sc = torch.full((len(rows), P), -1.0, device=cand.device)
+        sc[li, pi] = score(cand, rows[li])
         best, pick = sc.max(1)
         better = best > cur[rows] + 1e-7
         if not bool(better.any()):
             break
         win = rows[better]
-        blk[win] = cand[better, pick[better]]
+        at = torch.zeros(len(rows), P, dtype=torch.long, device=cand.device)
+        at[li, pi] = torch.arange(len(li), device=cand.device)
+        blk[win] = cand[at[better, pick[better]]]
         cur[win] = best[better]
         mv[win, pick[better], 0] = -1  # used
         rows = win
