@@ -149,10 +149,12 @@ def cmd_evaluate(a) -> int:
         from img2prog.training.generator import evaluate_generator
 
         model = load_generator(a.weights, device=dev)
-        res = evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev, progress=not a.quiet,
-                                 refine=_refine(a))
-        res = {"refine": _refine(a), **res}
+        refine = _refine(a)
+        res = {"refine": refine, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
+                                                      progress=not a.quiet, refine=refine)}
     else:
+        if a.refine is not None:
+            raise InputError("--refine is an option of `evaluate generator`")
         from img2prog.inference import load_neural_executor
         from img2prog.training.executor import evaluate_executor
 
