@@ -81,11 +81,12 @@ def find_shapes(src: str | os.PathLike) -> list[tuple[str, np.ndarray]]:
 
 
 def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batch_size: int = 64,
-                 progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS) -> list[dict]:
+                 progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
+                 polish: int = C.POLISH_ROUNDS, settle: bool = True) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
     ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
     and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means).
-    ``refine`` as in :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
+    ``refine``, ``polish`` and ``settle`` as in :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
     from tqdm import tqdm
 
     from img2prog.dsl.encoding import from_blocks
@@ -108,7 +109,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
         x = torch.from_numpy(np.stack([v for _, v in chunk])).to(device).float().unsqueeze(1)
         if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
             x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
-        blocks = model.infer(x, refine=refine)["blocks"]
+        blocks = model.infer(x, refine=refine, polish=polish, settle=settle)["blocks"]
         pred = execute(blocks).cpu().numpy()
         for (name, vox), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
             prog = from_blocks(blk)
@@ -133,8 +134,10 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
 
 
 def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0,
-                refine: int = C.REFINE_SLOTS) -> dict:
-    """ms per shape of greedy program inference (canvas execution and ``refine`` included)."""
+                refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS,
+                settle: bool = True) -> dict:
+    """ms per shape of greedy program inference (canvas execution, ``refine``, ``polish``
+    and ``settle`` included)."""
     import time
 
     from img2prog.data.programs import sample_blocks
@@ -144,12 +147,13 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     model = load_generator(weights, device=device)
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
     x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
-    model.infer(x[:batch], refine=refine)  # warm-up
+    model.infer(x[:batch], refine=refine, polish=polish, settle=settle)  # warm-up
     t0 = time.perf_counter()
     for s in range(0, count, batch):
-        model.infer(x[s:s + batch], refine=refine)
+        model.infer(x[s:s + batch], refine=refine, polish=polish, settle=settle)
     if device.type == "cuda":
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
-    return {"batch": batch, "refine": refine, "shapes": count, "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
+    return {"batch": batch, "refine": refine, "polish": polish, "settle": settle, "shapes": count,
+            "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
             "threads": torch.get_num_threads(), "load_average": round(os.getloadavg()[0], 2)}

@@ -73,7 +73,9 @@ def test_shipped_generator_infers_a_template_shape():
     target = execute(torch.from_numpy(blocks))
     alone = float(iou_batch(target, execute(model.infer(target.unsqueeze(1).float())["blocks"])).mean())
     refined = float(iou_batch(target, execute(model.infer(target.unsqueeze(1).float(), refine=6)["blocks"])).mean())
-    assert alone >= 0.9 and refined >= 0.97  # 5,000 held-out shapes: 0.962 and 0.993 when shipped
+    polished = model.infer(target.unsqueeze(1).float(), refine=6, polish=4)["blocks"]
+    polished = float(iou_batch(target, execute(polished)).mean())
+    assert alone >= 0.9 and refined >= 0.97 and polished >= refined  # 5,000 held-out shapes: 0.962, 0.993, 0.998
 
 
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")

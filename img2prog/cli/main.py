@@ -129,7 +129,7 @@ def cmd_bench(a) -> int:
 
         for bs in a.batch or [64]:
             print(json.dumps(bench_infer(batch=bs, count=a.count or 256, weights=a.weights,
-                                         device=_device(a.device), seed=a.seed, refine=_refine(a))))
+                                         device=_device(a.device), seed=a.seed, **_search(a))))
     else:
         from img2prog.cli.render_commands import bench_render
 
@@ -149,12 +149,15 @@ def cmd_evaluate(a) -> int:
         from img2prog.training.generator import evaluate_generator
 
         model = load_generator(a.weights, device=dev)
-        refine = _refine(a)
-        res = {"refine": refine, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
-                                                      progress=not a.quiet, refine=refine)}
+        search = _search(a)
+        res = {**search, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
+                                              progress=not a.quiet, **search)}
     else:
-        if a.refine is not None:
-            raise InputError("--refine is an option of `evaluate generator`")
+        for opt in ("refine", "polish"):
+            if getattr(a, opt) is not None:
+                raise InputError(f"--{opt} is an option of `evaluate generator`")
+        if a.no_settle:
+            raise InputError("--no-settle is an option of `evaluate generator`")
         from img2prog.inference import load_neural_executor
         from img2prog.training.executor import evaluate_executor
 
@@ -170,19 +173,23 @@ def cmd_evaluate(a) -> int:
     return 0
 
 
-def _refine(a) -> int:
-    if a.refine is None:
-        return C.REFINE_SLOTS
-    if a.refine < 0:
-        raise InputError(f"--refine: expected a count >= 0, got {a.refine}")
-    return a.refine
+def _search(a) -> dict:
+    """--refine and --polish, checked, with their defaults."""
+    out = {}
+    for opt, default in (("refine", C.REFINE_SLOTS), ("polish", C.POLISH_ROUNDS)):
+        v = getattr(a, opt)
+        if v is not None and v < 0:
+            raise InputError(f"--{opt}: expected a count >= 0, got {v}")
+        out[opt] = default if v is None else v
+    out["settle"] = not a.no_settle
+    return out
 
 
 def cmd_infer(a) -> int:
     from img2prog.inference import infer_folder
 
     rows = infer_folder(a.shapes, a.out, weights=a.weights, device=_device(a.device), batch_size=a.batch_size,
-                        progress=not a.quiet, pictures=not a.no_png, refine=_refine(a))
+                        progress=not a.quiet, pictures=not a.no_png, **_search(a))
     ious = [r["iou"] for r in rows]
     print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
     return 0
@@ -231,6 +238,10 @@ def cmd_train(a) -> int:
 # ---------------------------------------------------------------- parser
 REFINE_HELP = (f"second choices tried for K argument slots per block, kept when they raise the IoU with "
                f"the input (0: the network alone; default {C.REFINE_SLOTS})")
+POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a face moved), each kept when it "
+               f"raises the IoU with the input (0: none; default {C.POLISH_ROUNDS})")
+SETTLE_HELP = ("keep the blocks and top faces other parts hide as the network wrote them (default: hidden blocks "
+               "dropped, hidden tops lowered; the drawing unchanged)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
+    i.add_argument("--polish", type=int, metavar="R", help=POLISH_HELP)
+    i.add_argument("--no-settle", action="store_true", help=SETTLE_HELP)
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
 
@@ -303,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=1_000_003, help="held-out stream (training never uses it)")
     ev.add_argument("--json", type=Path, help="also write the result here")
     ev.add_argument("--refine", type=int, metavar="K", help="generator: " + REFINE_HELP)
+    ev.add_argument("--polish", type=int, metavar="R", help="generator: " + POLISH_HELP)
+    ev.add_argument("--no-settle", action="store_true", help="generator: " + SETTLE_HELP)
     ev.add_argument("--threads", type=int)
     ev.add_argument("--device")
     ev.add_argument("--quiet", action="store_true")
@@ -334,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=["executor", "infer", "render"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
+    b.add_argument("--polish", type=int, metavar="R", help="infer: " + POLISH_HELP)
+    b.add_argument("--no-settle", action="store_true", help="infer: " + SETTLE_HELP)
     b.add_argument("--count", type=int,
                    help="template programs (executor 1024, infer 256, render 200 split over chair and table)")
     b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")

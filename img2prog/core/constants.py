@@ -37,6 +37,14 @@ REFINE_SLOTS: int = 6
 REFINE_MIN_P: float = 0.01
 """Refinement tries a slot's second-choice value only when the generator gives it at
 least this probability."""
+POLISH_ROUNDS: int = 4
+"""Default of ``--polish``: whole-program edits tried, one after another, per shape
+(:func:`img2prog.executor.refine.polish_programs`)."""
+DROP_BONUS: float = 1e-6
+"""Polishing scores a program with one block fewer this much higher: it wins ties
+(an IoU step of one voxel in a 32^3 grid is at least 3e-5)."""
+POLISH_REACH: int = 2
+"""Polishing edits only parts within this many voxels of a wrong voxel."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.
@@ -104,6 +112,12 @@ CENTRED_SQUARES = frozenset({ID_TOP_SQUARE, ID_SUPPORT_CUBOID, ID_BASE_SQUARE})
 DISCS = frozenset({ID_TOP_CIRCLE, ID_SUPPORT_CYLINDER, ID_BASE_CIRCLE})
 ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})
 """The only bodies a Rotation loop may hold."""
+VERTICAL_EXTENTS = frozenset(set(range(ID_LEG_CUBOID, ID_LINE)) | {ID_BACK_SUPPORT})
+"""Statements whose first and fourth arguments are a vertical extent ``[h, h + t)``."""
+SETTLE_IDS = VERTICAL_EXTENTS - {ID_LEG_CUBOID}
+"""Parts whose hidden top faces inference lowers (:func:`img2prog.executor.refine.lower_hidden_tops`).
+Legs are left out: 5% of table legs run up into the top.  With them out, lowering
+changes 1 of 6,000 template programs of all categories."""
 
 DISC_RADIUS_SCALE: float = 1.01
 """A disc holds the voxels whose centre lies within 1.01 r of its centre."""

@@ -180,7 +180,7 @@ def noisy_inputs(blocks, rng, *, confidence: tuple[float, float] = TOKEN_CONFIDE
         >>> p.shape, a.shape, bool(torch.allclose(p.sum(-1), torch.ones(4, 3)))
         (torch.Size([4, 3, 22]), torch.Size([4, 3, 7]), True)
     """
-    from img2prog.models.generator import arg_mask
+    from img2prog.dsl.encoding import arg_mask
 
     b = torch.as_tensor(blocks)
     if b.dim() != 3 or tuple(b.shape[1:]) != (C.NUM_STEPS, C.ROW_WIDTH):

@@ -20,6 +20,15 @@ from img2prog.core.errors import ProgramError, ShapeError
 from img2prog.dsl.program import Draw, For, Program, validate
 
 _DRAW_RANGE = range(1, C.ID_LINE + 2)  # 1..18
+_ARG_MASK = np.array([[1] * n + [0] * (C.MAX_ARGS - n) for n in C.ARG_COUNTS], dtype=bool)
+"""(22, 7): which argument slots each statement ID uses."""
+
+
+def arg_mask(tokens):
+    """(...,) int tensor of statement IDs -> (..., 7) bool tensor of their used argument slots."""
+    import torch
+
+    return torch.from_numpy(_ARG_MASK).to(tokens.device)[tokens.clamp(0, C.VOCAB_SIZE - 1)]
 
 
 def statement_row(s) -> list[int]:

@@ -33,6 +33,7 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
         (B, 3, 8) int64, the refined blocks.
     """
     from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
 
     N, P = target.shape[-1], moves.shape[1]
     block = block.clone()
@@ -48,8 +49,8 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
     def score(blocks: torch.Tensor, r: torch.Tensor) -> torch.Tensor:  # (Q, 3, 8) blocks of shapes r
         occ = execute(blocks[:, None], size=N)
 
-        def count(mask: torch.Tensor) -> torch.Tensor:  # |occ & mask|, summed as bytes (2x faster than bools)
-            return (occ & mask[r]).flatten(1).view(torch.uint8).sum(1, dtype=torch.int32).float()
+        def count(mask: torch.Tensor) -> torch.Tensor:  # |occ & mask|
+            return count_true(occ & mask[r]).float()
 
         return (base_i[r] + count(gain)) / (base_u[r] + count(outside)).clamp(min=1)
 
@@ -78,3 +79,331 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
         rows = win
     block[live] = blk
     return block
+
+
+def _moves(blocks: torch.Tensor) -> torch.Tensor:
+    """Local edits of programs ``blocks`` (B, K, 3, 8), over their flattened K * 3 rows.
+
+    Returns (M, 10) int64: ``shape`` then three edits ``(row, slot, delta)`` (row -1: none):
+
+    * every used argument +-1;
+    * a part's bottom face moved by one, its top face kept: ``(h +- 1, t -+ 1)``;
+    * a face two parts share moved by one (part i stands on part j: ``h_i = h_j + t_j``):
+      i's bottom and j's top move together.  No single edit does this when i hides
+      j's top, and it is the generator's commonest miss (a seat one layer too thick
+      over a support one layer too short).
+    """
+    from img2prog.dsl.encoding import arg_mask
+
+    B = blocks.shape[0]
+    rows = blocks.reshape(B, -1, C.ROW_WIDTH)
+    R, dev = rows.shape[1], blocks.device
+    tok = rows[..., 0]
+    used = arg_mask(tok) & (tok != C.ID_VACANT)[..., None]  # (B, R, 7)
+    ext = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=dev)
+    ext[list(C.VERTICAL_EXTENTS)] = True
+    ext = ext[tok.clamp(0, C.VOCAB_SIZE - 1)]  # (B, R)
+    h, t = rows[..., 1], rows[..., 4]
+    on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
+    on &= ~torch.eye(R, dtype=torch.bool, device=dev)
+    single, edge, shared = used.nonzero(), ext.nonzero(), on.nonzero()
+    def col(n, v):
+        return torch.full((n,), v, dtype=torch.long, device=dev)
+
+    out = []
+    for d in (-1, 1):
+        n = len(single)
+        out.append(torch.stack([single[:, 0], single[:, 1], single[:, 2], col(n, d),
+                                col(n, -1), col(n, 0), col(n, 0), col(n, -1), col(n, 0), col(n, 0)], 1))
+        n = len(edge)
+        out.append(torch.stack([edge[:, 0], edge[:, 1], col(n, 0), col(n, d), edge[:, 1], col(n, 3), col(n, -d),
+                                col(n, -1), col(n, 0), col(n, 0)], 1))
+        n = len(shared)
+        out.append(torch.stack([shared[:, 0], shared[:, 1], col(n, 0), col(n, d), shared[:, 1], col(n, 3),
+                                col(n, -d), shared[:, 2], col(n, 3), col(n, d)], 1))
+    return torch.cat(out)
+
+
+def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
+    """(B, N, N, N) bool -> the voxels within ``r`` steps along each axis (a cube of
+    side 2r + 1) of a true one; shifted ORs (5x faster than max_pool3d on CPU)."""
+    out = mask.clone()
+    for axis in (1, 2, 3):
+        src = out.clone()
+        for d in range(1, r + 1):
+            out.narrow(axis, d, out.shape[axis] - d).logical_or_(src.narrow(axis, 0, out.shape[axis] - d))
+            out.narrow(axis, 0, out.shape[axis] - d).logical_or_(src.narrow(axis, d, out.shape[axis] - d))
+    return out
+
+
+def _drops(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with one non-vacant block removed (the
+    blocks after it move up).  Returns the programs (D, K, 3, 8) and their shape indices (D,)."""
+    B, K = blocks.shape[:2]
+    b, k = (blocks[:, :, 0, 0] != C.ID_VACANT).nonzero(as_tuple=True)
+    src = torch.arange(K, device=blocks.device).expand(len(b), K)
+    src = src + (src >= k[:, None]).long()  # block j of the result is block src[j] of the program
+    out = torch.cat([blocks, torch.zeros_like(blocks[:, :1])], 1)[b[:, None], src.clamp(max=K)]
+    return out, b
+
+
+@torch.no_grad()
+def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
+    """Remove the blocks whose parts are all hidden by others (the drawing unchanged):
+    a generator that has not stopped adds such blocks; no template writes one.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size)
+    live = torch.arange(len(blocks), device=blocks.device)
+    for _ in range(blocks.shape[1]):
+        drops, b = _drops(blocks[live])
+        if not len(b):
+            break
+        same = (execute(drops, size=size) == drawn[live[b]]).flatten(1).all(1)
+        if not bool(same.any()):
+            break
+        first = torch.full((len(live),), len(b), dtype=torch.long, device=b.device)
+        first = first.scatter_reduce(0, b[same], same.nonzero(as_tuple=True)[0], "amin")
+        won = (first < len(b)).nonzero(as_tuple=True)[0]
+        blocks[live[won]] = drops[first[won]]
+        live = live[won]
+    return blocks
+
+
+@torch.no_grad()
+def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int = C.POLISH_ROUNDS,
+                    chunk: int = 2048) -> torch.Tensor:
+    """Hill-climb whole programs on IoU with the target by local edits (:func:`_moves`)
+    and by dropping a block.
+
+    Each round executes every edit of every shape not yet drawn exactly and keeps, per
+    shape, the edit that raises the IoU most; only strict gains count (a dropped block
+    also wins a tie), so programs that draw the target already, and hidden extents, are
+    left as the generator wrote them.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs.
+        rounds: at most this many edits per shape.
+        chunk: candidate programs executed per call (memory: ``chunk * N**3`` bytes).
+
+    Returns:
+        (B, K, 3, 8) int64, the polished programs.
+    """
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N, K = target.shape[-1], blocks.shape[1]
+    target = target.bool()
+    blocks = blocks.clone()
+    loops = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=blocks.device)
+    loops[[C.ID_TRANSLATE, C.ID_ROTATE]] = True
+
+    def iou(progs: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
+        out = torch.empty(len(progs), device=progs.device)
+        for s in range(0, len(progs), chunk):
+            occ, t = execute(progs[s:s + chunk], size=N), tgt[s:s + chunk]
+            out[s:s + chunk] = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+        return out
+
+    cur = iou(blocks, target)
+    live = (cur < 1).nonzero(as_tuple=True)[0]
+    for _ in range(rounds):
+        if not live.numel():
+            break
+        # Only parts within REACH voxels of a wrong voxel are edited: a face moved by
+        # one voxel changes voxels next to the part only.  Loop rows move whole
+        # copies, so their edits are always tried.
+        L = len(live)
+        each = execute(blocks[live].reshape(-1, 1, C.NUM_STEPS, C.ROW_WIDTH), size=N).view(L, K, N, N, N)
+        wrong = execute(blocks[live], size=N) ^ target[live]
+        near = _dilate(wrong, C.POLISH_REACH)[:, None]
+        touch = (each & near).flatten(2).any(2)  # (L, K)
+        mv = _moves(blocks[live])
+        rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
+        keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | loops[rows[mv[:, 0], mv[:, 1], 0]]
+        b3 = mv[:, 7].clamp(min=0) // C.NUM_STEPS
+        keep |= (mv[:, 7] >= 0) & touch[mv[:, 0], b3]
+        mv = mv[keep]
+        M = len(mv)
+        cand = rows[mv[:, 0]].clone()
+        k = torch.arange(M, device=mv.device)
+        for e in (1, 4, 7):
+            on = mv[:, e] >= 0
+            cand[k[on], mv[on, e], 1 + mv[on, e + 1]] += mv[on, e + 2]
+        cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+        cand = cand.view(M, K, C.NUM_STEPS, C.ROW_WIDTH)
+        drops, dl = _drops(blocks[live])
+        cand = torch.cat([cand, drops])
+        shape = torch.cat([live[mv[:, 0]], live[dl]])
+        # a dropped block wins ties: of two programs drawing as well, the shorter
+        raw = iou(cand, target[shape])
+        sc = raw + torch.cat([torch.zeros(M), torch.full((len(dl),), C.DROP_BONUS)]).to(cand.device)
+        M = len(cand)
+        k = torch.arange(M, device=cand.device)
+        best = torch.full((len(blocks),), -1.0, device=sc.device).scatter_reduce(0, shape, sc, "amax")
+        gain = best[live] > cur[live] + 1e-7
+        if not bool(gain.any()):
+            break
+        # the first candidate reaching each shape's best score
+        hit = (sc >= best[shape]) & (best[shape] > cur[shape] + 1e-7)
+        first = torch.full((len(blocks),), M, device=sc.device, dtype=torch.long)
+        first = first.scatter_reduce(0, shape[hit], k[hit], "amin")
+        won = live[gain]
+        blocks[won] = cand[first[won]]
+        cur[won] = raw[first[won]]
+        live = won[cur[won] < 1]
+    return blocks
+
+
+@torch.no_grad()
+def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+    """Lower every top face that other parts hide, keeping the drawing voxel for voxel.
+
+    The templates stack parts face to face (a back support ends where the back
+    begins, a chair beam where the arm bar begins), so of the programs drawing the same
+    voxels theirs is the one without hidden overlap; a generator cannot see hidden
+    extents and is free to overshoot them.  Each round tries ``t - 1`` on every part
+    (of the statement ``ids``, default ``C.SETTLE_IDS``) with ``t > 1``, and keeps the
+    changes that leave the drawing unchanged.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        rounds: at most this many voxels a top face moves.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+
+    ids = C.SETTLE_IDS if ids is None else ids
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    R = rows.shape[1]
+
+    def table(members) -> torch.Tensor:
+        t = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=dev)
+        t[list(members)] = True
+        return t[rows[..., 0].clamp(0, C.VOCAB_SIZE - 1)]
+
+    # A top face can hide only inside a part whose height range holds it.  Rows
+    # copied at other heights (a loop with a vertical step) and free segments may
+    # reach any height: they count as covering every layer, and their own tops are
+    # always tried.
+    loop = blocks[..., 0] == C.ID_TRANSLATE  # (B, K, 3)
+    climbs = (loop & (blocks[..., 2] != 0)).any(2, keepdim=True).expand(-1, -1, C.NUM_STEPS).reshape(B, R)
+    looped = loop.any(2, keepdim=True).expand(-1, -1, C.NUM_STEPS).reshape(B, R)
+    ext, draws = table(C.VERTICAL_EXTENTS), table(set(range(C.ID_LEG_CUBOID, C.ID_BACK_SUPPORT + 1)))
+    wild = draws & (~ext | climbs)
+    lo = torch.where(wild, C.ARG_MIN - C.GRID_SIZE, rows[..., 1])
+    hi = torch.where(wild, C.ARG_MAX + C.GRID_SIZE, rows[..., 1] + rows[..., 4])
+    try_ = table(ids) & (rows[..., 4] > 1)
+    drawn = execute(blocks, size=size)
+    for _ in range(rounds):
+        top = (rows[..., 1] + rows[..., 4] - 1)[:, :, None]
+        inside = draws[:, None, :] & (lo[:, None, :] <= top) & (top < hi[:, None, :])  # (B, i, j)
+        inside &= ~torch.eye(R, dtype=torch.bool, device=dev) | looped[:, :, None]
+        b, r = (try_ & (inside.any(2) | wild)).nonzero(as_tuple=True)
+        if not len(b):
+            break
+        cand = rows[b].clone()
+        cand[torch.arange(len(b)), r, 4] -= 1
+        same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[b]).flatten(1).all(1)
+        if not bool(same.any()):
+            break
+        b, r = b[same], r[same]
+        trial = rows.clone()
+        trial[b, r, 4] -= 1
+        # Each change alone keeps the drawing; together they may not (two parts hiding
+        # each other's faces): shapes where the joint change fails take only their first.
+        hit = b.unique()
+        bad = hit[~(execute(trial[hit].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[hit]).flatten(1).all(1)]
+        keep = torch.ones(len(b), dtype=torch.bool, device=dev)
+        if len(bad):
+            first = torch.ones(len(b), dtype=torch.bool, device=dev)
+            first[1:] = b[1:] != b[:-1]
+            keep = ~torch.isin(b, bad) | first
+            trial = rows.clone()
+            trial[b[keep], r[keep], 4] -= 1
+        rows.copy_(trial)
+        hi = torch.where(wild, hi, rows[..., 1] + rows[..., 4])
+        # Lowering a face only takes cover away from the others: what could not move
+        # before still cannot; only the rows just lowered are tried again.
+        try_ = torch.zeros_like(try_)
+        try_[b[keep], r[keep]] = True
+        try_ &= rows[..., 4] > 1
+    return _lower_and_recover(blocks, drawn, ids=ids, size=size, rounds=rounds)
+
+
+def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:
+    """Per statement ID, the edits ``((slot, delta), ...)`` that widen it by one voxel on one side."""
+    out = {}
+    for i in C.CORNER_CUBOIDS:
+        out[i] = [((1, -1), (4, 1)), ((4, 1),), ((2, -1), (5, 1)), ((5, 1),)]
+    out[C.ID_SIDEBOARD] = [((4, 1),), ((2, -1), (5, 1)), ((5, 1),)]
+    for i in C.CENTRED_RECTANGLES:
+        out[i] = [((4, 1),), ((5, 1),)]
+    for i in C.CENTRED_SQUARES | C.DISCS:
+        out[i] = [((4, 1),)]
+    return out
+
+
+def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
+    """Second pass of :func:`lower_hidden_tops`: a part whose top layer pokes into the
+    bottom layer of a part that stops one voxel short of covering it (a chair beam
+    running one voxel up into an arm bar that starts one voxel late) is lowered while
+    that part widens by one voxel to cover what the lowering bares; kept when the
+    drawing is unchanged."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    grow = _grow_edits()
+    for _ in range(rounds):
+        rows = blocks.view(B, -1, C.ROW_WIDTH).tolist()
+        cands, owner = [], []
+        for b, prog in enumerate(rows):
+            for i, ri in enumerate(prog):
+                if ri[0] not in ids or ri[4] <= 1:
+                    continue
+                top = ri[1] + ri[4] - 1
+                for j, rj in enumerate(prog):
+                    if j == i or rj[0] not in grow or rj[1] != top:  # i pokes one layer into j's bottom
+                        continue
+                    for edit in grow[rj[0]]:
+                        c = [list(r) for r in prog]
+                        c[i][4] -= 1
+                        for slot, d in edit:
+                            c[j][1 + slot] += d
+                        cands.append(c)
+                        owner.append(b)
+        if not cands:
+            break
+        cand = torch.tensor(cands, dtype=torch.long, device=dev).view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+        own = torch.tensor(owner, device=dev)
+        same = (execute(cand, size=size) == drawn[own]).flatten(1).all(1)
+        if not bool(same.any()):
+            break
+        first = torch.full((B,), len(cand), dtype=torch.long, device=dev)
+        first = first.scatter_reduce(0, own[same], same.nonzero(as_tuple=True)[0], "amin")
+        won = (first < len(cand)).nonzero(as_tuple=True)[0]
+        blocks = blocks.clone()
+        blocks[won] = cand[first[won]]
+    return blocks
+
+
+def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
+    """Write programs the templates' way without changing their drawings:
+    :func:`drop_hidden_blocks`, then :func:`lower_hidden_tops`.  (B, K, 3, 8) -> same."""
+    return lower_hidden_tops(drop_hidden_blocks(blocks, size=size), size=size)

@@ -22,7 +22,8 @@ def generator_loss(logits: torch.Tensor, arg_logits: torch.Tensor, blocks: torch
 
     As in the reference, vacant tokens and unused argument slots weigh ``0.1``.
     """
-    from img2prog.models.generator import arg_classes, arg_mask, expected_args
+    from img2prog.dsl.encoding import arg_mask
+    from img2prog.models.generator import arg_classes, expected_args
 
     tok = blocks[..., 0]
     live3 = live.unsqueeze(-1).expand_as(tok).float()

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from img2prog.core import constants as C
+from img2prog.dsl.encoding import arg_mask
 
 
 @dataclass
@@ -146,7 +147,8 @@ class ProgramGenerator(nn.Module):
 
     # -- inference
     @torch.no_grad()
-    def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0) -> dict[str, torch.Tensor]:
+    def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
+              polish: int = 0, settle: bool = True) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
         Args:
@@ -157,6 +159,13 @@ class ProgramGenerator(nn.Module):
                 try the second-choice value and keep those that raise the IoU of the
                 canvas with the target (:func:`img2prog.executor.refine.refine_blocks`);
                 0 is the network alone.
+            polish: then up to this many whole-program edits per shape, each kept
+                when it raises the IoU with the target
+                (:func:`img2prog.executor.refine.polish_programs`); ``probs`` and
+                ``args`` stay the network's.
+            settle: drop the blocks other parts hide and lower the top faces they
+                hide, the drawing unchanged (:func:`img2prog.executor.refine.settle_programs`):
+                the templates' way of writing the same voxels.
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
@@ -164,7 +173,7 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import refine_blocks
+        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -212,6 +221,10 @@ class ProgramGenerator(nn.Module):
                 break
             canvas = execute(blocks[:, : k + 1], size=N).unsqueeze(1).to(target.dtype)
         blocks = _mask_unused(blocks)
+        if polish:
+            blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
+        if settle:
+            blocks = settle_programs(blocks, size=N)
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
@@ -231,15 +244,6 @@ def expected_args(arg_logits: torch.Tensor) -> torch.Tensor:
 def arg_classes(args: torch.Tensor) -> torch.Tensor:
     """Integer argument values -> their class indices (clamped into ``ARG_MIN..ARG_MAX``)."""
     return (args.long() - C.ARG_MIN).clamp(0, C.ARG_BINS - 1)
-
-_ARG_MASK = torch.tensor([[1] * n + [0] * (C.MAX_ARGS - n) for n in C.ARG_COUNTS], dtype=torch.bool)
-"""(22, 7): which argument slots each statement ID uses."""
-
-
-def arg_mask(tokens: torch.Tensor) -> torch.Tensor:
-    """(...,) statement IDs -> (..., 7) bool mask of their used argument slots."""
-    return _ARG_MASK.to(tokens.device)[tokens.clamp(0, C.VOCAB_SIZE - 1)]
-
 
 def _mask_unused(blocks: torch.Tensor) -> torch.Tensor:
     blocks = blocks.clone()

@@ -36,15 +36,16 @@ PRESETS = {
 @torch.no_grad()
 def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = 1_000_003,
                        categories=("table", "chair"), batch: int = 250, device=None,
-                       progress: bool = False, refine: int = 0) -> dict:
+                       progress: bool = False, refine: int = 0,
+                       polish: int = 0, settle: bool = True) -> dict:
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
     Returns the share of exactly right programs, the share whose execution equals the
     target voxel for voxel (a part hidden inside another leaves its size ambiguous, so
     some right shapes come from other programs), token accuracy over the live steps, and
-    mean IoU of the symbolically executed prediction, overall and per category; ``refine`` as in
-    :meth:`ProgramGenerator.infer`.
+    mean IoU of the symbolically executed prediction, overall and per category; ``refine``,
+    ``polish`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
     """
     from tqdm import tqdm
 
@@ -62,7 +63,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
         gt = torch.from_numpy(blocks[s:s + batch]).to(device)
         target = execute(gt, size=N)
-        pred = model.infer(target.unsqueeze(1).float(), refine=refine)["blocks"]
+        pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, settle=settle)["blocks"]
         live = live_blocks(gt)
         tok_ok = ((pred[..., 0] == gt[..., 0]) & live[..., None]).sum((1, 2))
         tok_n = live.sum(1) * C.NUM_STEPS
@@ -113,7 +114,8 @@ class _GeneratorTask:
         return generator_loss(logits.float(), arg_logits.float(), blocks, live)
 
     def evaluate(self):
-        m = evaluate_generator(self.model, count=self.cfg.eval_count, seed=self.cfg.eval_seed, device=self.dev)
+        m = evaluate_generator(self.model, count=self.cfg.eval_count, seed=self.cfg.eval_seed, device=self.dev,
+                               settle=False)  # the network alone
         return m, m["all"]["exact"] + m["all"]["iou"]
 
     def line(self, m):

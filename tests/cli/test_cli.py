@@ -78,6 +78,9 @@ def test_show_and_metrics(prog, tmp_path, capsys):
     (["show", "{good}", "--png", "{tmp}/s.png"], "good.prog"),
     (["sample", "--category", "sofa-bed", "--count", "2", "--out", "{tmp}/s"], "unknown category 'sofa-bed'"),
     (["execute"], "the following arguments are required"),
+    (["infer", "{good}", "--out", "{tmp}/i", "--polish", "-1"], "--polish: expected a count >= 0, got -1"),
+    (["bench", "infer", "--refine", "-2"], "--refine: expected a count >= 0, got -2"),
+    (["evaluate", "executor", "--polish", "2"], "--polish is an option of `evaluate generator`"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, args, message):
     (tmp_path / "bad.prog").write_text("Draw(Top, Square, P=(7, 0, 0), G=(2, 11))\nDraw(Top, Square, P=(x, 0, 0), G=(2, 11))\n")

@@ -3,7 +3,9 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import refine_blocks
+from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, polish_programs, refine_blocks,
+                                      settle_programs)
+from img2prog.metrics.shape import iou_batch
 
 
 def leg_loop(s1=-8, r1=2):
@@ -59,3 +61,164 @@ def test_vacant_blocks_and_batches():
     moves = torch.tensor([[[1, 1, -8]], [[1, 1, -8]]])
     got = refine_blocks(target, canvas, block, moves)
     assert torch.equal(got[0], block[0]) and torch.equal(got[1], leg_loop()[0])
+
+
+# ------------------------------------------------------------------ whole-program polish
+def seat_on_support(seat_h=-4, seat_t=2, support_t=8):
+    """A stool: a square seat standing on a square support (support top = seat bottom)."""
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    b[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, seat_h, 0, 0, seat_t, 8, 0, 0])
+    b[0, 1, 0] = torch.tensor([C.ID_SUPPORT_CUBOID, -12, 0, 0, support_t, 3, 0, 0])
+    return b
+
+
+def test_polish_moves_a_shared_face():
+    # The seat is one layer too thick downwards and the support one layer too short:
+    # one edit alone cannot fix it (the seat hides the support's top), the shared-face
+    # edit does.
+    truth = seat_on_support()
+    off = seat_on_support(seat_h=-5, seat_t=3, support_t=7)
+    got = polish_programs(execute(truth), off, rounds=1)
+    assert torch.equal(got, truth)
+
+
+def test_polish_drops_a_block_that_only_hurts_or_hides():
+    truth = seat_on_support()
+    extra = truth.clone()
+    extra[0, 2, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, 10, 10, 3, 2, 2, 0])  # drawn where nothing is
+    assert torch.equal(polish_programs(execute(truth), extra, rounds=1), truth)
+    hidden = truth.clone()
+    hidden[0, 2, 0] = torch.tensor([C.ID_SUPPORT_CUBOID, -10, 0, 0, 2, 2, 0, 0])  # inside the support
+    off = hidden.clone()
+    off[0, 0, 0, 5] = 7  # and the seat one voxel narrow: polishing fixes it, settling drops the block
+    assert torch.equal(polish_programs(execute(truth), off, rounds=2), hidden)
+    assert torch.equal(drop_hidden_blocks(hidden), truth) and torch.equal(settle_programs(hidden), truth)
+
+
+def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
+    truth = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    truth[0, 0] = top()[0]
+    truth[0, 1] = leg_loop()[0]
+    off = truth.clone()
+    off[0, 1, 1, 2] = -7  # a leg offset one voxel
+    hidden = truth.clone()
+    hidden[0, 1, 1, 4] = 13  # a leg whose extra voxel hides inside the top
+    target = execute(truth)
+    assert torch.equal(polish_programs(target, off), truth)
+    assert torch.equal(polish_programs(target, truth), truth)
+    assert torch.equal(polish_programs(target, hidden), hidden)
+    assert torch.equal(polish_programs(target, off, rounds=0), off)
+
+
+def _slow_moves(rows):
+    """The edits of one program, by plain loops (the order polish_programs uses)."""
+    ext = set(range(1, C.ID_LINE)) | {C.ID_BACK_SUPPORT}
+    out = []
+    for d in (-1, 1):
+        for r, row in enumerate(rows):
+            if row[0] != C.ID_VACANT:
+                out += [[(r, a, d)] for a in range(C.ARG_COUNTS[row[0]])]
+        out += [[(r, 0, d), (r, 3, -d)] for r, row in enumerate(rows) if row[0] in ext]
+        out += [[(i, 0, d), (i, 3, -d), (j, 3, d)] for i, ri in enumerate(rows) for j, rj in enumerate(rows)
+                if i != j and ri[0] in ext and rj[0] in ext and ri[1] == rj[1] + rj[4]]
+    return out
+
+
+def _slow_polish(target, blocks, rounds):
+    """Hill climbing one program at a time, every edit executed as a whole program;
+    dropping a block also wins ties."""
+    def score(b):
+        occ = execute(b[None], size=target.shape[-1])[0]
+        return (occ & target).sum().item() / max((occ | target).sum().item(), 1)
+
+    cur, best = blocks.clone(), score(blocks)
+    for _ in range(rounds):
+        if best == 1:
+            break
+        cands = []
+        for edits in _slow_moves(cur.reshape(-1, 8).tolist()):
+            cand = cur.clone().reshape(-1, 8)
+            for r, a, d in edits:
+                cand[r, 1 + a] = max(C.ARG_MIN, min(C.ARG_MAX, int(cand[r, 1 + a]) + d))
+            cands.append((cand.view_as(cur), 0.0))
+        for k in range(len(cur)):
+            if cur[k, 0, 0] != C.ID_VACANT:
+                kept = [cur[j] for j in range(len(cur)) if j != k] + [torch.zeros_like(cur[0])]
+                cands.append((torch.stack(kept), C.DROP_BONUS))
+        found = None
+        for cand, bonus in cands:
+            s = score(cand)
+            if s + bonus > best + 1e-7 and (found is None or s + bonus > found[0] + found[1]):
+                found = (s, bonus, cand)
+        if found is None:
+            break
+        best, _, cur = found
+    return cur
+
+
+def test_polish_matches_a_slow_hill_climb():
+    from img2prog.data.programs import sample_blocks
+
+    g = torch.Generator().manual_seed(0)
+    truth = torch.from_numpy(sample_blocks({"chair": 1, "table": 1}, 6, [7])[0])
+    noisy = truth.clone()
+    used = (truth[..., 0] != C.ID_VACANT).nonzero()
+    for n in range(len(truth)):  # two random +-1 argument errors per program
+        mine = used[used[:, 0] == n]
+        for _ in range(2):
+            k, s = mine[torch.randint(len(mine), (1,), generator=g)][0, 1:]
+            a = torch.randint(max(C.ARG_COUNTS[int(truth[n, k, s, 0])], 1), (1,), generator=g)
+            noisy[n, k, s, 1 + a] += 1 if torch.rand(1, generator=g) < 0.5 else -1
+    target = execute(truth, size=16)
+    fast = polish_programs(target, noisy, rounds=3)
+    for n in range(len(truth)):
+        assert torch.equal(fast[n], _slow_polish(target[n], noisy[n], 3)), n
+    drawn = lambda b: iou_batch(target, execute(b, size=16))  # noqa: E731
+    assert bool((drawn(fast) >= drawn(noisy)).all()) and float(drawn(fast).mean()) > float(drawn(noisy).mean())
+
+
+# ------------------------------------------------------------------ hidden top faces
+def arm(beam_t=4, bar_s1=-6, bar_r1=10):
+    """A chair arm: a beam pair standing under an arm-bar pair (beam top = bar bottom)."""
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    b[0, 0, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0])
+    b[0, 0, 1] = torch.tensor([C.ID_CHAIR_BEAM, 0, -6, -5, beam_t, 2, 1, 0])
+    b[0, 1, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0])
+    b[0, 1, 1] = torch.tensor([C.ID_HORIZONTAL_BAR, 4, bar_s1, -5, 1, bar_r1, 1, 0])
+    return b
+
+
+def test_hidden_tops_are_lowered_and_the_drawing_kept():
+    truth = seat_on_support(seat_h=-4, support_t=8)  # support [-12, -4), seat from -4
+    tall = seat_on_support(seat_h=-4, support_t=9)  # the support's top hides in the seat
+    assert torch.equal(lower_hidden_tops(tall), truth)
+    # a part poking one layer into a part that starts one voxel late: lowered, and that part widened
+    poke = arm(beam_t=5, bar_s1=-5, bar_r1=9)
+    assert torch.equal(execute(poke), execute(arm()))
+    assert torch.equal(lower_hidden_tops(poke), arm())
+    # legs are left alone (table legs run up into the top in some templates)
+    leg = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    leg[0, 0] = top()[0]
+    leg[0, 1] = leg_loop()[0]
+    leg[0, 1, 1, 4] = 13
+    assert torch.equal(lower_hidden_tops(leg), leg)
+
+
+def test_hidden_tops_keep_every_drawing():
+    from img2prog.data.programs import sample_blocks
+
+    truth = torch.from_numpy(sample_blocks({"chair": 1, "table": 1, "cabinet": 1, "bed": 1}, 24, [3])[0])
+    grown = truth.clone()
+    grown[..., 4] += (grown[..., 0] != C.ID_VACANT) & (grown[..., 0] < C.ID_LINE)  # every top one layer up
+    for b in (truth, grown):
+        assert torch.equal(execute(lower_hidden_tops(b)), execute(b))
+
+
+def test_template_programs_are_settled_already():
+    # the convention settling restores: template parts meet face to face, none is hidden
+    from img2prog.data.programs import sample_blocks
+
+    truth = torch.from_numpy(sample_blocks({c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")},
+                                           300, [11])[0])
+    changed = (settle_programs(truth) != truth).flatten(1).any(1)
+    assert int(changed.sum()) <= 1  # 1 in 6,000 when measured

@@ -51,6 +51,10 @@ def test_shapes_over_batch_sizes(B, device):
     # refinement only ever raises the IoU of the first block's drawing with the target
     first = lambda b: iou_batch(target[:, 0] > 0.5, execute(b[:, :1], size=16))  # noqa: E731
     assert bool((first(refined) >= first(out["blocks"]) - 1e-6).all())
+    # polishing then only ever raises the IoU of the whole program's drawing
+    polished = model.infer(target, refine=4, polish=2)["blocks"]
+    whole = lambda b: iou_batch(target[:, 0] > 0.5, execute(b, size=16))  # noqa: E731
+    assert polished.shape == (B, 10, 3, 8) and bool((whole(polished) >= whole(refined) - 1e-6).all())
 
 
 def test_infer_checks_the_grid():

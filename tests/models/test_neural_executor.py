@@ -11,7 +11,7 @@ from img2prog.core.errors import CheckpointError, Img2ProgError, ShapeError
 from img2prog.data.blocks import (block_kind_names, clean_inputs, is_compound, noisy_inputs,
                                   sample_training_blocks)
 from img2prog.executor.symbolic import execute
-from img2prog.models.generator import arg_mask
+from img2prog.dsl.encoding import arg_mask
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
 from img2prog.training.checkpoint import save_checkpoint
 from img2prog.training.executor import (PRESETS, ExecutorTrainConfig, evaluate_executor, load_executor,
