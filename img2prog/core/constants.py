@@ -37,7 +37,7 @@ REFINE_SLOTS: int = 6
 REFINE_MIN_P: float = 0.01
 """Refinement tries a slot's second-choice value only when the generator gives it at
 least this probability."""
-POLISH_ROUNDS: int = 4
+POLISH_ROUNDS: int = 8
 """Default of ``--polish``: whole-program edits tried, one after another, per shape
 (:func:`img2prog.executor.refine.polish_programs`)."""
 DROP_BONUS: float = 1e-6
@@ -118,6 +118,15 @@ SETTLE_IDS = VERTICAL_EXTENTS - {ID_LEG_CUBOID}
 """Parts whose hidden top faces inference lowers (:func:`img2prog.executor.refine.lower_hidden_tops`).
 Legs are left out: 5% of table legs run up into the top.  With them out, lowering
 changes 1 of 6,000 template programs of all categories."""
+SETTLE_BOTTOM_IDS = frozenset({ID_SUPPORT_CYLINDER, ID_SUPPORT_CUBOID})
+SETTLE_BOTTOM_ON = frozenset({ID_BASE_CIRCLE, ID_BASE_SQUARE})
+"""Supports whose bottom faces, hidden in a base of these, inference raises
+(:func:`img2prog.executor.refine.raise_hidden_bottoms`): template supports stand on
+their base (under a star base the support's foot hides among the spokes, and stays)."""
+SETTLE_END_IDS = frozenset({ID_HORIZONTAL_BAR})
+SETTLE_END_IN = frozenset({ID_BACK})
+"""Bars whose +a1 ends, hidden in a back, inference pulls back
+(:func:`img2prog.executor.refine.retract_hidden_ends`)."""
 
 DISC_RADIUS_SCALE: float = 1.01
 """A disc holds the voxels whose centre lies within 1.01 r of its centre."""

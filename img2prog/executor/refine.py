@@ -1,14 +1,22 @@
-"""Execution-guided refinement of a predicted block: a small search over its arguments.
+"""Program search around the generator's output, scored by the symbolic executor.
 
-A generator's tokens are nearly always right; what breaks a program is an argument
-off by a voxel (measured: 87% of the wrong programs of a regressing generator had
-every token of the first wrong block right and an argument off by one).  The
-generator proposes, for its least certain argument slots, its second choice of value;
-given the target and the canvas drawn so far, each round applies every remaining
-proposal to the block alone, executes them all in one batched call, and keeps the one
-that raises the IoU of ``canvas | block`` with the target the most.  It stops when no
-proposal helps.  Only strict gains count, so ties (a leg whose end hides inside the
-top) keep the network's first choice.
+Three steps, in the order inference runs them:
+
+* :func:`refine_blocks`, while decoding: a generator's tokens are nearly always right;
+  what breaks a program is an argument off by a voxel (measured: 87% of the wrong
+  programs of a regressing generator had every token of the first wrong block right
+  and an argument off by one).  For its least certain argument slots the generator
+  proposes its second choice; each round applies every remaining proposal to the
+  block alone, executes them in one batched call and keeps the one that raises the
+  IoU of ``canvas | block`` with the target most.  Ties (a leg whose end hides in the
+  top) keep the network's first choice.
+* :func:`polish_programs`, on whole programs: hill climbing on IoU by one-voxel edits
+  (an argument, a bottom face, a face two parts share) and block drops.  It fixes what
+  a block-by-block search cannot: a seat one layer too thick over a support one
+  layer too short, blocks a generator adds because it did not stop.
+* :func:`settle_programs`: of the programs drawing the same voxels, the one the
+  templates would write: hidden blocks dropped, hidden faces moved to where parts
+  meet.  The drawing never changes.
 """
 from __future__ import annotations
 
@@ -160,21 +168,29 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
     """
     from img2prog.executor.symbolic import execute
 
+    B, K = blocks.shape[:2]
     blocks = blocks.clone()
-    drawn = execute(blocks, size=size)
-    live = torch.arange(len(blocks), device=blocks.device)
-    for _ in range(blocks.shape[1]):
-        drops, b = _drops(blocks[live])
+    # Block k can go exactly when no voxel is drawn by k alone: one pass over the
+    # blocks drawn one by one, a per-voxel count of the blocks drawing it.
+    live = blocks[:, :, 0, 0] != C.ID_VACANT
+    each = torch.zeros(B, K, size ** 3, dtype=torch.bool, device=blocks.device)
+    each[live] = execute(blocks[live].unsqueeze(1), size=size).flatten(1)
+    idx = torch.arange(K, device=blocks.device)
+    for _ in range(K):
+        bytes_ = each.view(torch.uint8)
+        cover = bytes_[:, 0].clone()
+        for j in range(1, K):
+            cover += bytes_[:, j]
+        # any() over bytes read eight at a time (bool reductions are slow on CPU)
+        alone = (bytes_ & (cover == 1).view(torch.uint8)[:, None]).view(B, K, -1).view(torch.int64).ne(0).any(2)
+        hidden = ~alone & (blocks[:, :, 0, 0] != C.ID_VACANT)
+        b = hidden.any(1).nonzero(as_tuple=True)[0]
         if not len(b):
             break
-        same = (execute(drops, size=size) == drawn[live[b]]).flatten(1).all(1)
-        if not bool(same.any()):
-            break
-        first = torch.full((len(live),), len(b), dtype=torch.long, device=b.device)
-        first = first.scatter_reduce(0, b[same], same.nonzero(as_tuple=True)[0], "amin")
-        won = (first < len(b)).nonzero(as_tuple=True)[0]
-        blocks[live[won]] = drops[first[won]]
-        live = live[won]
+        k = hidden[b].long().argmax(1)  # the first hidden block
+        src = idx.expand(len(b), K) + (idx >= k[:, None]).long()
+        blocks[b] = torch.cat([blocks[b], torch.zeros_like(blocks[b, :1])], 1)[torch.arange(len(b))[:, None], src.clamp(max=K)]
+        each[b] = torch.cat([each[b], torch.zeros_like(each[b, :1])], 1)[torch.arange(len(b))[:, None], src.clamp(max=K)]
     return blocks
 
 
@@ -283,9 +299,42 @@ def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE
     Returns:
         (B, K, 3, 8) int64.
     """
+    ids = C.SETTLE_IDS if ids is None else ids
+    blocks, drawn = _move_hidden_faces(blocks, ids=ids, face="top", coverers=None, size=size, rounds=rounds)
+    return _lower_and_recover(blocks, drawn, ids=ids, size=size, rounds=rounds)
+
+
+@torch.no_grad()
+def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+    """Raise the bottom faces of supports that a base hides (``h + 1, t - 1``), keeping
+    the drawing: template supports stand on their base (``C.SETTLE_BOTTOM_IDS`` on
+    ``C.SETTLE_BOTTOM_ON``).  (B, K, 3, 8) -> same."""
+    return _move_hidden_faces(blocks, ids=C.SETTLE_BOTTOM_IDS, face="bottom", coverers=C.SETTLE_BOTTOM_ON,
+                              size=size, rounds=rounds)[0]
+
+
+@torch.no_grad()
+def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+    """Pull back the +a1 ends of arm bars that run hidden into a back (``r1 - 1``),
+    keeping the drawing: template arm bars end where they meet the back
+    (``C.SETTLE_END_IDS`` in ``C.SETTLE_END_IN``; bars between legs run through the
+    legs, and stay).  (B, K, 3, 8) -> same."""
+    return _move_hidden_faces(blocks, ids=C.SETTLE_END_IDS, face="end", coverers=C.SETTLE_END_IN,
+                              size=size, rounds=rounds)[0]
+
+
+_FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),)}
+"""The edit moving a face one voxel in: (row column, delta) pairs; t is column 4, r1 column 5."""
+_FACE_SIZE = {"top": 4, "bottom": 4, "end": 5}
+
+
+def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int):
+    """Move the top (``t - 1``), bottom (``h + 1, t - 1``) or +a1 end (``r1 - 1``)
+    faces of the parts ``ids`` in while the drawing stays the same; only faces that a
+    part of ``coverers`` (None: any) may hide are tried.  Returns the programs and
+    their drawing."""
     from img2prog.executor.symbolic import execute
 
-    ids = C.SETTLE_IDS if ids is None else ids
     B, K = blocks.shape[:2]
     dev = blocks.device
     blocks = blocks.clone()
@@ -297,34 +346,50 @@ def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE
         t[list(members)] = True
         return t[rows[..., 0].clamp(0, C.VOCAB_SIZE - 1)]
 
-    # A top face can hide only inside a part whose height range holds it.  Rows
-    # copied at other heights (a loop with a vertical step) and free segments may
-    # reach any height: they count as covering every layer, and their own tops are
-    # always tried.
+    def move(x: torch.Tensor, b: torch.Tensor, r: torch.Tensor) -> None:
+        for col, d in _FACE_EDITS[face]:
+            x[b, r, col] += d
+
+    # A face can hide only inside a part whose height range holds it.  Rows copied at
+    # other heights (a loop with a vertical step) and free segments may reach any
+    # height: they count as covering every layer, and their own faces are always tried.
     loop = blocks[..., 0] == C.ID_TRANSLATE  # (B, K, 3)
     climbs = (loop & (blocks[..., 2] != 0)).any(2, keepdim=True).expand(-1, -1, C.NUM_STEPS).reshape(B, R)
     looped = loop.any(2, keepdim=True).expand(-1, -1, C.NUM_STEPS).reshape(B, R)
     ext, draws = table(C.VERTICAL_EXTENTS), table(set(range(C.ID_LEG_CUBOID, C.ID_BACK_SUPPORT + 1)))
+    if coverers is not None:
+        draws &= table(coverers)
     wild = draws & (~ext | climbs)
     lo = torch.where(wild, C.ARG_MIN - C.GRID_SIZE, rows[..., 1])
     hi = torch.where(wild, C.ARG_MAX + C.GRID_SIZE, rows[..., 1] + rows[..., 4])
-    try_ = table(ids) & (rows[..., 4] > 1)
+    col = _FACE_SIZE[face]
+    cover_blocks = draws.view(B, K, C.NUM_STEPS).any(2)  # (B, K): blocks holding a coverer
+    try_ = table(ids) & (rows[..., col] > 1)
     drawn = execute(blocks, size=size)
     for _ in range(rounds):
-        top = (rows[..., 1] + rows[..., 4] - 1)[:, :, None]
-        inside = draws[:, None, :] & (lo[:, None, :] <= top) & (top < hi[:, None, :])  # (B, i, j)
-        inside &= ~torch.eye(R, dtype=torch.bool, device=dev) | looped[:, :, None]
-        b, r = (try_ & (inside.any(2) | wild)).nonzero(as_tuple=True)
+        if face == "end":  # the a1 extent of a tilted back changes with height: any back may hide an end
+            ok = try_ & draws.any(1, keepdim=True)
+        else:
+            layer = (rows[..., 1] + (0 if face == "bottom" else rows[..., 4] - 1))[:, :, None]
+            inside = draws[:, None, :] & (lo[:, None, :] <= layer) & (layer < hi[:, None, :])  # (B, i, j)
+            inside &= ~torch.eye(R, dtype=torch.bool, device=dev) | looped[:, :, None]
+            ok = try_ & (inside.any(2) | (wild & (coverers is None)))
+        b, r = ok.nonzero(as_tuple=True)
         if not len(b):
             break
         cand = rows[b].clone()
-        cand[torch.arange(len(b)), r, 4] -= 1
-        same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[b]).flatten(1).all(1)
+        move(cand, torch.arange(len(b), device=dev), r)
+        if coverers is None:
+            same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[b]).flatten(1).all(1)
+        else:  # what the move bares must be hidden by the coverers: compare with them alone
+            keep = (cover_blocks[b] | (torch.arange(K, device=dev) == r[:, None] // C.NUM_STEPS))[:, :, None, None]
+            old = execute(rows[b].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * keep, size=size)
+            same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * keep, size=size) == old).flatten(1).all(1)
         if not bool(same.any()):
             break
         b, r = b[same], r[same]
         trial = rows.clone()
-        trial[b, r, 4] -= 1
+        move(trial, b, r)
         # Each change alone keeps the drawing; together they may not (two parts hiding
         # each other's faces): shapes where the joint change fails take only their first.
         hit = b.unique()
@@ -335,15 +400,16 @@ def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE
             first[1:] = b[1:] != b[:-1]
             keep = ~torch.isin(b, bad) | first
             trial = rows.clone()
-            trial[b[keep], r[keep], 4] -= 1
+            move(trial, b[keep], r[keep])
         rows.copy_(trial)
+        lo = torch.where(wild, lo, rows[..., 1])
         hi = torch.where(wild, hi, rows[..., 1] + rows[..., 4])
-        # Lowering a face only takes cover away from the others: what could not move
-        # before still cannot; only the rows just lowered are tried again.
+        # Moving a face in only takes cover away from the others: what could not move
+        # before still cannot; only the rows just moved are tried again.
         try_ = torch.zeros_like(try_)
         try_[b[keep], r[keep]] = True
-        try_ &= rows[..., 4] > 1
-    return _lower_and_recover(blocks, drawn, ids=ids, size=size, rounds=rounds)
+        try_ &= rows[..., col] > 1
+    return blocks, drawn
 
 
 def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:
@@ -405,5 +471,7 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
 
 def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
     """Write programs the templates' way without changing their drawings:
-    :func:`drop_hidden_blocks`, then :func:`lower_hidden_tops`.  (B, K, 3, 8) -> same."""
-    return lower_hidden_tops(drop_hidden_blocks(blocks, size=size), size=size)
+    :func:`drop_hidden_blocks`, :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
+    :func:`retract_hidden_ends`.  (B, K, 3, 8) -> same."""
+    blocks = lower_hidden_tops(drop_hidden_blocks(blocks, size=size), size=size)
+    return retract_hidden_ends(raise_hidden_bottoms(blocks, size=size), size=size)

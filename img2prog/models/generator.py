@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from img2prog.core import constants as C
@@ -68,9 +69,23 @@ class VoxelEncoder(nn.Module):
         self.register_buffer("coords", coords[None], persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.stem(x)
+        return self.head(self.stem(x))
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        """Stem output (B, c1, N/2, N/2, N/2) -> (B, F)."""
         h = torch.cat([h, self.coords.to(h.dtype).expand(h.shape[0], -1, -1, -1, -1)], 1)
         return self.body(h).flatten(1)
+
+    def stem_conv(self, x: torch.Tensor, first: int, last: int, *, bias: bool) -> torch.Tensor:
+        """The stem's convolution over input channels ``first:last`` only: the stem is
+        linear before its norm, so the parts over channel groups add up to the whole."""
+        conv = self.stem[0]
+        w = conv.weight[:, first:last].contiguous(memory_format=torch.channels_last_3d)
+        return F.conv3d(x, w, conv.bias if bias else None, conv.stride, conv.padding)
+
+    def stem_rest(self, h: torch.Tensor) -> torch.Tensor:
+        """The stem after its convolution (norm, ReLU)."""
+        return self.stem[2](self.stem[1](h))
 
 
 class ProgramGenerator(nn.Module):
@@ -185,18 +200,27 @@ class ProgramGenerator(nn.Module):
         raw = target.new_zeros(B, K, C.NUM_STEPS, C.MAX_ARGS)
         done = torch.zeros(B, dtype=torch.bool, device=dev)
         canvas = torch.zeros_like(target)
+        target_stem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
         h = target.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)
         for k in range(K):
-            feat = self.encode(target, canvas).float()
-            h, c = self.block_lstm(feat, (h, c))
-            prev_tok = torch.full((B,), C.VOCAB_SIZE, dtype=torch.long, device=dev)
-            prev_args = target.new_zeros(B, C.MAX_ARGS)
+            # only the shapes still drawing: a finished program's later blocks stay vacant
+            idx = (~done).nonzero(as_tuple=True)[0]
+            n = len(idx)
+            tgt, cnv = target[idx], canvas[idx]
+            # the target's half of the first convolution is the same for every block
+            part = self.encoder.stem_conv(cnv.contiguous(memory_format=torch.channels_last_3d), 1, 2, bias=False)
+            feat = self.encoder.head(self.encoder.stem_rest(part + target_stem[idx])).to(h.dtype)
+            hk, ck = self.block_lstm(feat, (h[idx], c[idx]))
+            h[idx], c[idx] = hk, ck
+            prev_tok = torch.full((n,), C.VOCAB_SIZE, dtype=torch.long, device=dev)
+            prev_args = target.new_zeros(n, C.MAX_ARGS)
             state = None
-            alt_p = target.new_zeros(B, C.NUM_STEPS, C.MAX_ARGS)  # second choices, for refine
-            alt_v = torch.zeros(B, C.NUM_STEPS, C.MAX_ARGS, dtype=torch.long, device=dev)
+            alt_p = target.new_zeros(n, C.NUM_STEPS, C.MAX_ARGS)  # second choices, for refine
+            alt_v = torch.zeros(n, C.NUM_STEPS, C.MAX_ARGS, dtype=torch.long, device=dev)
+            blk = torch.zeros(n, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=dev)
             for s in range(C.NUM_STEPS):
-                logits, state = self._steps(h, prev_tok, prev_args, state)
+                logits, state = self._steps(hk, prev_tok, prev_args, state)
                 tok = logits.argmax(-1)
                 alog = self._arg_logits(state[0], tok).float()
                 a = alog.argmax(-1) + C.ARG_MIN
@@ -204,22 +228,23 @@ class ProgramGenerator(nn.Module):
                     top = alog.softmax(-1).topk(2, -1)
                     alt_p[:, s] = top.values[..., 1] * arg_mask(tok)
                     alt_v[:, s] = top.indices[..., 1] + C.ARG_MIN
-                live = ~done
-                blocks[live, k, s, 0] = tok[live]
-                blocks[live, k, s, 1:] = a[live]
-                probs[live, k, s] = logits[live].softmax(-1)
-                raw[live, k, s] = expected_args(alog[live]).to(raw.dtype)
+                blk[:, s, 0], blk[:, s, 1:] = tok, a
+                if soft:
+                    probs[idx, k, s] = logits.softmax(-1).to(probs.dtype)
+                    raw[idx, k, s] = expected_args(alog).to(raw.dtype)
                 prev_tok, prev_args = tok, a.to(target.dtype)
+            blk = _mask_unused(blk)
             if refine:
                 p, i = alt_p.flatten(1).topk(min(refine, C.NUM_STEPS * C.MAX_ARGS), 1)
                 moves = torch.stack([torch.where(p >= C.REFINE_MIN_P, i // C.MAX_ARGS, -1), i % C.MAX_ARGS,
                                      alt_v.flatten(1).gather(1, i)], -1)
-                blocks[:, k] = refine_blocks(target[:, 0] > 0.5, canvas[:, 0] > 0.5, _mask_unused(blocks[:, k]),
-                                             moves)
-            done |= blocks[:, k, 0, 0] == C.ID_VACANT
+                blk = refine_blocks(tgt[:, 0] > 0.5, cnv[:, 0] > 0.5, blk, moves)
+            blocks[idx, k] = blk
+            done[idx] = blk[:, 0, 0] == C.ID_VACANT
             if bool(done.all()):
                 break
-            canvas = execute(blocks[:, : k + 1], size=N).unsqueeze(1).to(target.dtype)
+            go = (~done).nonzero(as_tuple=True)[0]
+            canvas[go] = execute(blocks[go, : k + 1], size=N).unsqueeze(1).to(target.dtype)
         blocks = _mask_unused(blocks)
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)

@@ -3,7 +3,8 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, polish_programs, refine_blocks,
+from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, polish_programs, raise_hidden_bottoms,
+                                      refine_blocks, retract_hidden_ends,
                                       settle_programs)
 from img2prog.metrics.shape import iou_batch
 
@@ -222,3 +223,38 @@ def test_template_programs_are_settled_already():
                                            300, [11])[0])
     changed = (settle_programs(truth) != truth).flatten(1).any(1)
     assert int(changed.sum()) <= 1  # 1 in 6,000 when measured
+
+
+def one(*rows):
+    """A program of single-statement blocks."""
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    for k, r in enumerate(rows):
+        b[0, k, 0] = torch.tensor(r)
+    return b
+
+
+def test_support_feet_hidden_in_a_base_are_raised():
+    base = [C.ID_BASE_SQUARE, -16, 0, 0, 2, 6, 0, 0]
+    truth = one(base, [C.ID_SUPPORT_CYLINDER, -14, 0, 0, 10, 2, 0, 0])
+    deep = one(base, [C.ID_SUPPORT_CYLINDER, -16, 0, 0, 12, 2, 0, 0])  # down through the base
+    assert torch.equal(raise_hidden_bottoms(deep), truth) and torch.equal(settle_programs(deep), truth)
+    # under a star base the foot hides among the spokes, and the templates write it so: it stays
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.refine import _move_hidden_faces
+
+    chairs = torch.from_numpy(sample_blocks({"chair": 1}, 200, [5])[0])
+    anywhere, _ = _move_hidden_faces(chairs, ids=C.SETTLE_BOTTOM_IDS, face="bottom", coverers=None, size=32, rounds=1)
+    star = chairs[(anywhere != chairs).flatten(1).any(1)]
+    assert len(star) and bool((star[..., 0] == C.ID_LINE).any(-1).any(-1).all())
+    assert torch.equal(raise_hidden_bottoms(star), star)
+
+
+def test_bar_ends_hidden_in_a_back_are_pulled_back():
+    back = [C.ID_BACK, 0, 5, -5, 10, 2, 10, 0]  # a1 [21, 23)
+    truth = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 11, 1, 0])  # a1 [10, 21): meets the back
+    long = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
+    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), truth)
+    # a bar whose end runs into a leg (bars between legs do) stays, back or no back
+    legged = one([C.ID_BACK, 0, 9, -5, 10, 2, 10, 0], [C.ID_LEG_CUBOID, -16, 4, -6, 21, 2, 2, 0],
+                 [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
+    assert torch.equal(retract_hidden_ends(legged), legged)

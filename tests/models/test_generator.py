@@ -137,3 +137,24 @@ def test_warm_start_takes_the_weights_that_fit(tmp_path):
     assert any(m.startswith("warm start from") and m.endswith("new: none") for m in msgs), msgs
     with pytest.raises(CheckpointError, match="holds a 'generator' checkpoint, expected 'executor'"):
         load_matching(other, tmp_path / "a" / "best.pt", kind="executor")
+
+
+def test_split_stem_matches_the_encoder():
+    enc = ProgramGenerator(TINY).encoder.double().eval()
+    t = (torch.rand(3, 1, 16, 16, 16) > 0.7).double()
+    c = (torch.rand(3, 1, 16, 16, 16) > 0.8).double()
+    whole = enc(torch.cat([t, c], 1))
+    parts = enc.head(enc.stem_rest(enc.stem_conv(t, 0, 1, bias=True) + enc.stem_conv(c, 1, 2, bias=False)))
+    assert torch.allclose(whole, parts, atol=1e-10)
+
+
+def test_batched_inference_matches_one_shape_at_a_time():
+    # shapes finish at different blocks; the batch decodes only the unfinished ones
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY).double().eval()
+    target = execute(batch(5, seed=3), size=16).unsqueeze(1).double()
+    out = model.infer(target, refine=3, soft=True)
+    for i in range(5):
+        one = model.infer(target[i:i + 1], refine=3, soft=True)
+        assert torch.equal(out["blocks"][i], one["blocks"][0])
+        assert torch.allclose(out["probs"][i], one["probs"][0], atol=1e-9)
