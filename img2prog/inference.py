@@ -49,11 +49,13 @@ def load_neural_executor(path: str | os.PathLike | None = None, *, device=None):
     return model.to(device or "cpu").eval()
 
 
-def find_shapes(src: str | os.PathLike) -> list[tuple[str, np.ndarray]]:
+def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]:
     """Load one shape file or every shape file below a folder, in the program frame.
 
     Returns ``[(name, (32, 32, 32) bool)]``; a stack ``(n, 32, 32, 32)`` in one file gives
     ``name_0007`` entries.  Names are paths relative to the folder with ``/`` -> ``_``.
+    With ``folders``, each entry also carries the first folder of that path (``""`` for
+    files directly in ``src``): ``(name, voxels, folder)``.
     """
     from img2prog.io.voxels import load_shape, load_voxels, normalize_to_frame
 
@@ -69,14 +71,16 @@ def find_shapes(src: str | os.PathLike) -> list[tuple[str, np.ndarray]]:
         raise InputError(f"{src}: no such file or folder")
     out = []
     for f in files:
-        name = str(f.relative_to(root).with_suffix("")).replace(os.sep, "_")
+        rel = f.relative_to(root)
+        name = str(rel.with_suffix("")).replace(os.sep, "_")
+        tag = (rel.parts[0] if len(rel.parts) > 1 else "",) if folders else ()
         if f.suffix.lower() in (".npz", ".npy"):
             v = load_voxels(f, stack=True)
             if v.ndim == 4:
-                out += [(f"{name}_{i:04d}", x if x.shape == (32, 32, 32) else normalize_to_frame(x))
+                out += [(f"{name}_{i:04d}", x if x.shape == (32, 32, 32) else normalize_to_frame(x), *tag)
                         for i, x in enumerate(v)]
                 continue
-        out.append((name, load_shape(f)))
+        out.append((name, load_shape(f), *tag))
     return out
 
 
@@ -85,7 +89,8 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
                  polish: int = C.POLISH_ROUNDS, settle: bool = True) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
     ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
-    and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means).
+    and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means, also
+    per first-level folder of ``src`` as ``by_folder`` when there are several).
     ``refine``, ``polish`` and ``settle`` as in :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
     from tqdm import tqdm
 
@@ -98,7 +103,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
     from img2prog.metrics.shape import shape_metrics
 
     device = torch.device(device or "cpu")
-    shapes = find_shapes(src)
+    shapes = find_shapes(src, folders=True)
     model = load_generator(weights, device=device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,18 +111,18 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
     bar = tqdm(total=len(shapes), desc="infer", unit="shape", disable=not progress)
     for s in range(0, len(shapes), batch_size):
         chunk = shapes[s:s + batch_size]
-        x = torch.from_numpy(np.stack([v for _, v in chunk])).to(device).float().unsqueeze(1)
+        x = torch.from_numpy(np.stack([v for _, v, _ in chunk])).to(device).float().unsqueeze(1)
         if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
             x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
         blocks = model.infer(x, refine=refine, polish=polish, settle=settle)["blocks"]
         pred = execute(blocks).cpu().numpy()
-        for (name, vox), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
+        for (name, vox, folder), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
             prog = from_blocks(blk)
             atomic_write_text(out / f"{name}.prog", format_program(prog) + "\n")
             save_voxels(out / f"{name}.npz", p)
             m = shape_metrics(vox, p) if p.any() else {"iou": 0.0, "chamfer": None, "emd": None,
                                                        "stable": False, "connected": False}
-            rows.append({"name": name, **m})
+            rows.append({"name": name, "folder": folder, **m})
             lines.append(dumps(prog, name=name))
             if pictures:
                 from img2prog.vis.voxels import render_grid, save_png
@@ -127,10 +132,20 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
         bar.update(len(chunk))
     bar.close()
     atomic_write_text(out / "programs.jsonl", "\n".join(lines) + "\n")
-    mean = {k: float(np.mean([r[k] for r in rows if r[k] is not None])) if any(r[k] is not None for r in rows)
-            else None for k in ("iou", "chamfer", "emd", "stable", "connected")}
-    atomic_write_text(out / "metrics.json", json.dumps({"shapes": rows, "mean": mean}, indent=1) + "\n")
+    report = {"shapes": rows, "mean": _means(rows)}
+    folders = sorted({r["folder"] for r in rows})
+    if len(folders) > 1:
+        report["by_folder"] = {f: _means([r for r in rows if r["folder"] == f]) for f in folders}
+    atomic_write_text(out / "metrics.json", json.dumps(report, indent=1) + "\n")
     return rows
+
+
+def _means(rows: list[dict]) -> dict:
+    out = {"shapes": len(rows)}
+    for k in ("iou", "chamfer", "emd", "stable", "connected"):
+        v = [r[k] for r in rows if r[k] is not None]
+        out[k] = float(np.mean(v)) if v else None
+    return out
 
 
 def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0,

@@ -31,8 +31,22 @@ def test_infer_folder_writes_everything(tmp_path, tiny_weights, pix3d_root):
         for ext in (".prog", ".npz", ".png"):
             assert (tmp_path / "out" / f"{n}{ext}").is_file()
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert set(m["shapes"][0]) == {"name", "iou", "chamfer", "emd", "stable", "connected"}
+    assert set(m["shapes"][0]) == {"name", "folder", "iou", "chamfer", "emd", "stable", "connected"}
+    assert m["mean"]["shapes"] == 4 and "by_folder" not in m  # all four directly in the folder
     assert len((tmp_path / "out" / "programs.jsonl").read_text().splitlines()) == 4
+
+
+def test_folders_are_reported_apart(tmp_path, tiny_weights):
+    for folder, n in (("chairs", 2), ("tables", 1)):
+        (tmp_path / "s" / folder).mkdir(parents=True)
+        for i in range(n):
+            np.save(tmp_path / "s" / folder / f"{i}.npy", np.zeros((32, 32, 32), bool) | (np.arange(32) < 8 + i))
+    rows = infer_folder(tmp_path / "s", tmp_path / "out", weights=tiny_weights, progress=False, pictures=False)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert sorted(r["folder"] for r in rows) == ["chairs", "chairs", "tables"]
+    assert {k: v["shapes"] for k, v in m["by_folder"].items()} == {"chairs": 2, "tables": 1}
+    chair_iou = np.mean([r["iou"] for r in rows if r["folder"] == "chairs"])
+    assert abs(m["by_folder"]["chairs"]["iou"] - chair_iou) < 1e-9
 
 
 def test_find_shapes_errors(tmp_path):

@@ -192,6 +192,11 @@ def cmd_infer(a) -> int:
                         progress=not a.quiet, pictures=not a.no_png, **_search(a))
     ious = [r["iou"] for r in rows]
     print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
+    folders = sorted({r["folder"] for r in rows})
+    if len(folders) > 1:
+        for f in folders:
+            v = [r["iou"] for r in rows if r["folder"] == f]
+            print(f"  {f or '.'}: {len(v)} shape(s), mean IoU {sum(v) / len(v):.3f}")
     return 0
 
 

@@ -223,14 +223,14 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     loops = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=blocks.device)
     loops[[C.ID_TRANSLATE, C.ID_ROTATE]] = True
 
-    def iou(progs: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
+    def iou(progs: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:  # programs vs target[shape]
         out = torch.empty(len(progs), device=progs.device)
         for s in range(0, len(progs), chunk):
-            occ, t = execute(progs[s:s + chunk], size=N), tgt[s:s + chunk]
+            occ, t = execute(progs[s:s + chunk], size=N), target[shape[s:s + chunk]]
             out[s:s + chunk] = count_true(occ & t) / count_true(occ | t).clamp(min=1)
         return out
 
-    cur = iou(blocks, target)
+    cur = iou(blocks, torch.arange(len(blocks), device=blocks.device))
     live = (cur < 1).nonzero(as_tuple=True)[0]
     for _ in range(rounds):
         if not live.numel():
@@ -261,7 +261,7 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         cand = torch.cat([cand, drops])
         shape = torch.cat([live[mv[:, 0]], live[dl]])
         # a dropped block wins ties: of two programs drawing as well, the shorter
-        raw = iou(cand, target[shape])
+        raw = iou(cand, shape)
         sc = raw + torch.cat([torch.zeros(M), torch.full((len(dl),), C.DROP_BONUS)]).to(cand.device)
         M = len(cand)
         k = torch.arange(M, device=cand.device)

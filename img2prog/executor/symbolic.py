@@ -331,7 +331,10 @@ def _draw_segments(occ: torch.Tensor, b: torch.Tensor, rows: torch.Tensor, scale
 
     A voxel is on when its centre lies within r of the line through the two end
     points (voxel centres) and projects between them: a cylinder, not a capsule.
-    Each segment is evaluated on the window of its bounding box grown by r.
+    Each segment is evaluated on the window of its bounding box grown by r; segments
+    go in groups of similar window size (sorted by volume, about ``_SEGMENT_BUDGET``
+    window voxels a group), so one long or thick segment does not make every other
+    segment pay for its window.
     """
     N = occ.shape[-1]
     ae = rows[:, 1:8].double()
@@ -342,6 +345,25 @@ def _draw_segments(occ: torch.Tensor, b: torch.Tensor, rows: torch.Tensor, scale
     hi = torch.maximum(a, e) + r[:, None]
     ilo = torch.floor(lo / scale - 0.5).long().clamp(0, N)  # voxel index windows
     ihi = (torch.ceil(hi / scale - 0.5).long() + 1).clamp(0, N)
+    vol = (ihi - ilo).clamp(min=1).prod(1)
+    order = vol.argsort()
+    sizes = vol[order].tolist()
+    start = 0
+    while start < len(sizes):
+        stop = start + 1
+        while stop < len(sizes) and (stop + 1 - start) * sizes[stop] <= _SEGMENT_BUDGET:
+            stop += 1
+        j = order[start:stop]
+        _draw_segment_group(occ, b[j], a[j], e[j], r[j], ilo[j], ihi[j], scale)
+        start = stop
+
+
+_SEGMENT_BUDGET = 1 << 21
+"""Window voxels evaluated at once by :func:`_draw_segments` (memory: ~50 bytes each)."""
+
+
+def _draw_segment_group(occ, b, a, e, r, ilo, ihi, scale) -> None:
+    N = occ.shape[-1]
     d = e - a
     dd = (d * d).sum(-1)
     w = (ihi - ilo).amax(0).clamp(min=1).tolist()
