@@ -107,7 +107,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     rows = blocks.reshape(B, -1, C.ROW_WIDTH)
     R, dev = rows.shape[1], blocks.device
     tok = rows[..., 0]
-    used = arg_mask(tok) & (tok != C.ID_VACANT)[..., None]  # (B, R, 7)
+    used = arg_mask(tok)  # (B, R, 7); none for vacant rows
     ext = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=dev)
     ext[list(C.VERTICAL_EXTENTS)] = True
     ext = ext[tok.clamp(0, C.VOCAB_SIZE - 1)]  # (B, R)
@@ -115,6 +115,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
     on &= ~torch.eye(R, dtype=torch.bool, device=dev)
     single, edge, shared = used.nonzero(), ext.nonzero(), on.nonzero()
+
     def col(n, v):
         return torch.full((n,), v, dtype=torch.long, device=dev)
 
@@ -134,7 +135,8 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
 
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     """(B, N, N, N) bool -> the voxels within ``r`` steps along each axis (a cube of
-    side 2r + 1) of a true one; shifted ORs (5x faster than max_pool3d on CPU)."""
+    side 2r + 1) of a true one; shifted ORs (40x faster than max_pool3d on CPU, measured
+    at 64 x 32^3)."""
     out = mask.clone()
     for axis in (1, 2, 3):
         src = out.clone()
@@ -144,15 +146,20 @@ def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     return out
 
 
+def _without(x: torch.Tensor, b: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """Rows ``b`` of ``x`` (B, K, ...) with entry ``k`` of dim 1 removed, the later ones
+    moved up and a zero entry appended: (len(b), K, ...)."""
+    K = x.shape[1]
+    src = torch.arange(K, device=x.device).expand(len(b), K)
+    src = src + (src >= k[:, None]).long()  # entry j of the result is entry src[j] of the row
+    return torch.cat([x, torch.zeros_like(x[:, :1])], 1)[b[:, None], src.clamp(max=K)]
+
+
 def _drops(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Every program of ``blocks`` (B, K, 3, 8) with one non-vacant block removed (the
     blocks after it move up).  Returns the programs (D, K, 3, 8) and their shape indices (D,)."""
-    B, K = blocks.shape[:2]
     b, k = (blocks[:, :, 0, 0] != C.ID_VACANT).nonzero(as_tuple=True)
-    src = torch.arange(K, device=blocks.device).expand(len(b), K)
-    src = src + (src >= k[:, None]).long()  # block j of the result is block src[j] of the program
-    out = torch.cat([blocks, torch.zeros_like(blocks[:, :1])], 1)[b[:, None], src.clamp(max=K)]
-    return out, b
+    return _without(blocks, b, k), b
 
 
 @torch.no_grad()
@@ -175,7 +182,6 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
     live = blocks[:, :, 0, 0] != C.ID_VACANT
     each = torch.zeros(B, K, size ** 3, dtype=torch.bool, device=blocks.device)
     each[live] = execute(blocks[live].unsqueeze(1), size=size).flatten(1)
-    idx = torch.arange(K, device=blocks.device)
     for _ in range(K):
         bytes_ = each.view(torch.uint8)
         cover = bytes_[:, 0].clone()
@@ -188,9 +194,7 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
         if not len(b):
             break
         k = hidden[b].long().argmax(1)  # the first hidden block
-        src = idx.expand(len(b), K) + (idx >= k[:, None]).long()
-        blocks[b] = torch.cat([blocks[b], torch.zeros_like(blocks[b, :1])], 1)[torch.arange(len(b))[:, None], src.clamp(max=K)]
-        each[b] = torch.cat([each[b], torch.zeros_like(each[b, :1])], 1)[torch.arange(len(b))[:, None], src.clamp(max=K)]
+        blocks[b], each[b] = _without(blocks, b, k), _without(each, b, k)
     return blocks
 
 
