@@ -25,6 +25,20 @@ import torch
 from img2prog.core import constants as C
 
 
+def _id_mask(tokens: torch.Tensor, ids) -> torch.Tensor:
+    """(...) statement IDs -> (...) bool: which are in ``ids``."""
+    table = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=tokens.device)
+    table[list(ids)] = True
+    return table[tokens.clamp(0, C.VOCAB_SIZE - 1)]
+
+
+def _draws_as(programs: torch.Tensor, drawn: torch.Tensor, *, size: int) -> torch.Tensor:
+    """(M, K, 3, 8) programs, (M, N, N, N) drawings -> (M,) bool: each program draws its one."""
+    from img2prog.executor.symbolic import execute
+
+    return (execute(programs, size=size) == drawn).flatten(1).all(1)
+
+
 @torch.no_grad()
 def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tensor,
                   moves: torch.Tensor) -> torch.Tensor:
@@ -108,9 +122,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     R, dev = rows.shape[1], blocks.device
     tok = rows[..., 0]
     used = arg_mask(tok)  # (B, R, 7); none for vacant rows
-    ext = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=dev)
-    ext[list(C.VERTICAL_EXTENTS)] = True
-    ext = ext[tok.clamp(0, C.VOCAB_SIZE - 1)]  # (B, R)
+    ext = _id_mask(tok, C.VERTICAL_EXTENTS)  # (B, R)
     h, t = rows[..., 1], rows[..., 4]
     on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
     on &= ~torch.eye(R, dtype=torch.bool, device=dev)
@@ -224,8 +236,6 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     N, K = target.shape[-1], blocks.shape[1]
     target = target.bool()
     blocks = blocks.clone()
-    loops = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=blocks.device)
-    loops[[C.ID_TRANSLATE, C.ID_ROTATE]] = True
 
     def iou(progs: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:  # programs vs target[shape]
         out = torch.empty(len(progs), device=progs.device)
@@ -249,7 +259,7 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         touch = (each & near).flatten(2).any(2)  # (L, K)
         mv = _moves(blocks[live])
         rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
-        keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | loops[rows[mv[:, 0], mv[:, 1], 0]]
+        keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
         b3 = mv[:, 7].clamp(min=0) // C.NUM_STEPS
         keep |= (mv[:, 7] >= 0) & touch[mv[:, 0], b3]
         mv = mv[keep]
@@ -285,7 +295,8 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
 
 
 @torch.no_grad()
-def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = 4,
+                      drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Lower every top face that other parts hide, keeping the drawing voxel for voxel.
 
     The templates stack parts face to face (a back support ends where the back
@@ -299,32 +310,36 @@ def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE
         blocks: (B, K, 3, 8) int64 programs.
         size: N of the grid the drawings are compared on.
         rounds: at most this many voxels a top face moves.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
 
     Returns:
         (B, K, 3, 8) int64.
     """
     ids = C.SETTLE_IDS if ids is None else ids
-    blocks, drawn = _move_hidden_faces(blocks, ids=ids, face="top", coverers=None, size=size, rounds=rounds)
+    blocks, drawn = _move_hidden_faces(blocks, ids=ids, face="top", coverers=None, size=size, rounds=rounds,
+                                       drawn=drawn)
     return _lower_and_recover(blocks, drawn, ids=ids, size=size, rounds=rounds)
 
 
 @torch.no_grad()
-def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
+                         drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Raise the bottom faces of supports that a base hides (``h + 1, t - 1``), keeping
     the drawing: template supports stand on their base (``C.SETTLE_BOTTOM_IDS`` on
     ``C.SETTLE_BOTTOM_ON``).  (B, K, 3, 8) -> same."""
     return _move_hidden_faces(blocks, ids=C.SETTLE_BOTTOM_IDS, face="bottom", coverers=C.SETTLE_BOTTOM_ON,
-                              size=size, rounds=rounds)[0]
+                              size=size, rounds=rounds, drawn=drawn)[0]
 
 
 @torch.no_grad()
-def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4) -> torch.Tensor:
+def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
+                        drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Pull back the +a1 ends of arm bars that run hidden into a back (``r1 - 1``),
     keeping the drawing: template arm bars end where they meet the back
     (``C.SETTLE_END_IDS`` in ``C.SETTLE_END_IN``; bars between legs run through the
     legs, and stay).  (B, K, 3, 8) -> same."""
     return _move_hidden_faces(blocks, ids=C.SETTLE_END_IDS, face="end", coverers=C.SETTLE_END_IN,
-                              size=size, rounds=rounds)[0]
+                              size=size, rounds=rounds, drawn=drawn)[0]
 
 
 _FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),)}
@@ -332,7 +347,7 @@ _FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),)
 _FACE_SIZE = {"top": 4, "bottom": 4, "end": 5}
 
 
-def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int):
+def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int, drawn=None):
     """Move the top (``t - 1``), bottom (``h + 1, t - 1``) or +a1 end (``r1 - 1``)
     faces of the parts ``ids`` in while the drawing stays the same; only faces that a
     part of ``coverers`` (None: any) may hide are tried.  Returns the programs and
@@ -346,9 +361,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     R = rows.shape[1]
 
     def table(members) -> torch.Tensor:
-        t = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=dev)
-        t[list(members)] = True
-        return t[rows[..., 0].clamp(0, C.VOCAB_SIZE - 1)]
+        return _id_mask(rows[..., 0], members)
 
     def move(x: torch.Tensor, b: torch.Tensor, r: torch.Tensor) -> None:
         for col, d in _FACE_EDITS[face]:
@@ -369,7 +382,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     col = _FACE_SIZE[face]
     cover_blocks = draws.view(B, K, C.NUM_STEPS).any(2)  # (B, K): blocks holding a coverer
     try_ = table(ids) & (rows[..., col] > 1)
-    drawn = execute(blocks, size=size)
+    drawn = execute(blocks, size=size) if drawn is None else drawn
     for _ in range(rounds):
         if face == "end":  # the a1 extent of a tilted back changes with height: any back may hide an end
             ok = try_ & draws.any(1, keepdim=True)
@@ -384,11 +397,11 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
         cand = rows[b].clone()
         move(cand, torch.arange(len(b), device=dev), r)
         if coverers is None:
-            same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[b]).flatten(1).all(1)
+            same = _draws_as(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), drawn[b], size=size)
         else:  # what the move bares must be hidden by the coverers: compare with them alone
             keep = (cover_blocks[b] | (torch.arange(K, device=dev) == r[:, None] // C.NUM_STEPS))[:, :, None, None]
             old = execute(rows[b].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * keep, size=size)
-            same = (execute(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * keep, size=size) == old).flatten(1).all(1)
+            same = _draws_as(cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * keep, old, size=size)
         if not bool(same.any()):
             break
         b, r = b[same], r[same]
@@ -397,7 +410,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
         # Each change alone keeps the drawing; together they may not (two parts hiding
         # each other's faces): shapes where the joint change fails take only their first.
         hit = b.unique()
-        bad = hit[~(execute(trial[hit].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=size) == drawn[hit]).flatten(1).all(1)]
+        bad = hit[~_draws_as(trial[hit].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), drawn[hit], size=size)]
         keep = torch.ones(len(b), dtype=torch.bool, device=dev)
         if len(bad):
             first = torch.ones(len(b), dtype=torch.bool, device=dev)
@@ -416,7 +429,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     return blocks, drawn
 
 
-def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:
+def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:  # built once, as _GROW
     """Per statement ID, the edits ``((slot, delta), ...)`` that widen it by one voxel on one side."""
     out = {}
     for i in C.CORNER_CUBOIDS:
@@ -429,17 +442,18 @@ def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:
     return out
 
 
+_GROW = _grow_edits()
+
+
 def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
     """Second pass of :func:`lower_hidden_tops`: a part whose top layer pokes into the
     bottom layer of a part that stops one voxel short of covering it (a chair beam
     running one voxel up into an arm bar that starts one voxel late) is lowered while
     that part widens by one voxel to cover what the lowering bares; kept when the
     drawing is unchanged."""
-    from img2prog.executor.symbolic import execute
-
     B, K = blocks.shape[:2]
     dev = blocks.device
-    grow = _grow_edits()
+    grow = _GROW
     for _ in range(rounds):
         rows = blocks.view(B, -1, C.ROW_WIDTH).tolist()
         cands, owner = [], []
@@ -462,7 +476,7 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
             break
         cand = torch.tensor(cands, dtype=torch.long, device=dev).view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
         own = torch.tensor(owner, device=dev)
-        same = (execute(cand, size=size) == drawn[own]).flatten(1).all(1)
+        same = _draws_as(cand, drawn[own], size=size)
         if not bool(same.any()):
             break
         first = torch.full((B,), len(cand), dtype=torch.long, device=dev)
@@ -477,5 +491,10 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.T
     """Write programs the templates' way without changing their drawings:
     :func:`drop_hidden_blocks`, :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
     :func:`retract_hidden_ends`.  (B, K, 3, 8) -> same."""
-    blocks = lower_hidden_tops(drop_hidden_blocks(blocks, size=size), size=size)
-    return retract_hidden_ends(raise_hidden_bottoms(blocks, size=size), size=size)
+    from img2prog.executor.symbolic import execute
+
+    blocks = drop_hidden_blocks(blocks, size=size)
+    drawn = execute(blocks, size=size)  # what every step keeps
+    blocks = lower_hidden_tops(blocks, size=size, drawn=drawn)
+    blocks = raise_hidden_bottoms(blocks, size=size, drawn=drawn)
+    return retract_hidden_ends(blocks, size=size, drawn=drawn)
