@@ -245,8 +245,9 @@ REFINE_HELP = (f"second choices tried for K argument slots per block, kept when 
                f"the input (0: the network alone; default {C.REFINE_SLOTS})")
 POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a face moved), each kept when it "
                f"raises the IoU with the input (0: none; default {C.POLISH_ROUNDS})")
-SETTLE_HELP = ("keep the blocks and top faces other parts hide as the network wrote them (default: hidden blocks "
-               "dropped, hidden tops lowered; the drawing unchanged)")
+SETTLE_HELP = ("keep the program as the network and the search wrote it (default: its canonical form, as template "
+               "labels are written: hidden blocks dropped, hidden faces moved to where parts meet, a face two parts "
+               "of one footprint share lowered, rotations started at their least angle; the drawing unchanged)")
 
 
 def build_parser() -> argparse.ArgumentParser:

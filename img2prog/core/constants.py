@@ -112,17 +112,19 @@ CENTRED_SQUARES = frozenset({ID_TOP_SQUARE, ID_SUPPORT_CUBOID, ID_BASE_SQUARE})
 DISCS = frozenset({ID_TOP_CIRCLE, ID_SUPPORT_CYLINDER, ID_BASE_CIRCLE})
 ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})
 """The only bodies a Rotation loop may hold."""
+START_FACES_A1 = CORNER_CUBOIDS | {ID_BACK}
+START_FACES_A2 = CORNER_CUBOIDS | {ID_BACK, ID_SIDEBOARD}
+"""Statements whose second and fifth (a1), third and sixth (a2) arguments are a corner
+and a span ``[s, s + r)``: a start face moves by ``(s - d, r + d)``."""
 VERTICAL_EXTENTS = frozenset(set(range(ID_LEG_CUBOID, ID_LINE)) | {ID_BACK_SUPPORT})
 """Statements whose first and fourth arguments are a vertical extent ``[h, h + t)``."""
-SETTLE_IDS = VERTICAL_EXTENTS - {ID_LEG_CUBOID}
-"""Parts whose hidden top faces inference lowers (:func:`img2prog.executor.refine.lower_hidden_tops`).
-Legs are left out: 5% of table legs run up into the top.  With them out, lowering
-changes 1 of 6,000 template programs of all categories."""
-SETTLE_BOTTOM_IDS = frozenset({ID_SUPPORT_CYLINDER, ID_SUPPORT_CUBOID})
-SETTLE_BOTTOM_ON = frozenset({ID_BASE_CIRCLE, ID_BASE_SQUARE})
-"""Supports whose bottom faces, hidden in a base of these, inference raises
-(:func:`img2prog.executor.refine.raise_hidden_bottoms`): template supports stand on
-their base (under a star base the support's foot hides among the spokes, and stays)."""
+SETTLE_IDS = VERTICAL_EXTENTS
+"""Parts whose hidden top faces settling lowers (:func:`img2prog.executor.refine.lower_hidden_tops`)."""
+SETTLE_ROUNDS: int = 16
+"""At most this many voxels settling moves a hidden face or a face two parts share."""
+SETTLE_PASSES: int = 3
+"""Settling repeats its steps on the programs the last pass changed, at most this often
+(one step can bare a move for an earlier one)."""
 SETTLE_END_IDS = frozenset({ID_HORIZONTAL_BAR})
 SETTLE_END_IN = frozenset({ID_BACK})
 """Bars whose +a1 ends, hidden in a back, inference pulls back

@@ -18,10 +18,17 @@ def category_mix(weights: dict[str, float]) -> tuple[list[str], np.ndarray]:
     return cats, p / p.sum()
 
 
-def sample_blocks(weights: dict[str, float], count: int, seed) -> tuple[np.ndarray, list[str]]:
+def sample_blocks(weights: dict[str, float], count: int, seed, *,
+                  settle: bool = True) -> tuple[np.ndarray, list[str]]:
     """``count`` template programs in block form ``(count, 10, 3, 8)`` int64, and their
     categories.  Sample i is drawn from ``default_rng([*seed, i])``: any subset can be
-    made again alone."""
+    made again alone.
+
+    With ``settle`` (the labels networks learn and are scored on) each program is put
+    in the canonical form of :func:`img2prog.executor.refine.settle_programs`: the
+    same shape, and of the programs drawing it the one inference writes.  A template
+    samples, say, a base's thickness under a support of the same footprint, which no
+    drawing shows; labels that keep it could not be matched by any method."""
     from img2prog.data.sampling import sample_program
     from img2prog.dsl.encoding import to_blocks
 
@@ -35,4 +42,10 @@ def sample_blocks(weights: dict[str, float], count: int, seed) -> tuple[np.ndarr
         prog, _ = sample_program(cat, rng)
         out[i] = to_blocks(prog)
         names.append(cat)
+    if settle and count:
+        import torch
+
+        from img2prog.executor.refine import settle_programs
+
+        out = settle_programs(torch.from_numpy(out)).numpy()
     return out, names

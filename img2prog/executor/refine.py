@@ -11,12 +11,13 @@ Three steps, in the order inference runs them:
   IoU of ``canvas | block`` with the target most.  Ties (a leg whose end hides in the
   top) keep the network's first choice.
 * :func:`polish_programs`, on whole programs: hill climbing on IoU by one-voxel edits
-  (an argument, a bottom face, a face two parts share) and block drops.  It fixes what
+  (an argument, a bottom or start face, a face two parts share) and block drops.  It fixes what
   a block-by-block search cannot: a seat one layer too thick over a support one
   layer too short, blocks a generator adds because it did not stop.
-* :func:`settle_programs`: of the programs drawing the same voxels, the one the
-  templates would write: hidden blocks dropped, hidden faces moved to where parts
-  meet.  The drawing never changes.
+* :func:`settle_programs`: of the programs drawing the same voxels, one canonical
+  program, the form template labels are given: hidden blocks dropped, hidden faces
+  moved to where parts meet, the face two parts of one footprint share lowered,
+  rotations started at their least angle.  The drawing never changes.
 """
 from __future__ import annotations
 
@@ -113,7 +114,9 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     * a face two parts share moved by one (part i stands on part j: ``h_i = h_j + t_j``):
       i's bottom and j's top move together.  No single edit does this when i hides
       j's top, and it is the generator's commonest miss (a seat one layer too thick
-      over a support one layer too short).
+      over a support one layer too short);
+    * the start face of a part anchored at a corner moved by one along a1 or a2, its
+      far face kept: ``(s +- 1, r -+ 1)`` (a back starting one voxel late).
     """
     from img2prog.dsl.encoding import arg_mask
 
@@ -127,6 +130,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
     on &= ~torch.eye(R, dtype=torch.bool, device=dev)
     single, edge, shared = used.nonzero(), ext.nonzero(), on.nonzero()
+    starts = [(1, _id_mask(tok, C.START_FACES_A1).nonzero()), (2, _id_mask(tok, C.START_FACES_A2).nonzero())]
 
     def col(n, v):
         return torch.full((n,), v, dtype=torch.long, device=dev)
@@ -142,6 +146,10 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
         n = len(shared)
         out.append(torch.stack([shared[:, 0], shared[:, 1], col(n, 0), col(n, d), shared[:, 1], col(n, 3),
                                 col(n, -d), shared[:, 2], col(n, 3), col(n, d)], 1))
+        for slot, start in starts:  # (s - d, r + d): the start face moves, the far one stays
+            n = len(start)
+            out.append(torch.stack([start[:, 0], start[:, 1], col(n, slot), col(n, -d), start[:, 1], col(n, slot + 3),
+                                    col(n, d), col(n, -1), col(n, 0), col(n, 0)], 1))
     return torch.cat(out)
 
 
@@ -189,6 +197,8 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
 
     B, K = blocks.shape[:2]
     blocks = blocks.clone()
+    if not B:
+        return blocks
     # Block k can go exactly when no voxel is drawn by k alone: one pass over the
     # blocks drawn one by one, a per-voxel count of the blocks drawing it.
     live = blocks[:, :, 0, 0] != C.ID_VACANT
@@ -216,8 +226,9 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     """Hill-climb whole programs on IoU with the target by local edits (:func:`_moves`)
     and by dropping a block.
 
-    Each round executes every edit of every shape not yet drawn exactly and keeps, per
-    shape, the edit that raises the IoU most; only strict gains count (a dropped block
+    Shapes not yet drawn exactly first lose their hidden blocks
+    (:func:`drop_hidden_blocks`).  Each round executes every edit of every such shape
+    and keeps, per shape, the edit that raises the IoU most; only strict gains count (a dropped block
     also wins a tie), so programs that draw the target already, and hidden extents, are
     left as the generator wrote them.
 
@@ -246,6 +257,9 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
 
     cur = iou(blocks, torch.arange(len(blocks), device=blocks.device))
     live = (cur < 1).nonzero(as_tuple=True)[0]
+    # A block drawn twice (a generator that has not stopped repeats one) cannot be
+    # dropped by single drops when it is wrong: the copies go first, the drawing kept.
+    blocks[live] = drop_hidden_blocks(blocks[live], size=N)
     for _ in range(rounds):
         if not live.numel():
             break
@@ -295,7 +309,7 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
 
 
 @torch.no_grad()
-def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = 4,
+def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                       drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Lower every top face that other parts hide, keeping the drawing voxel for voxel.
 
@@ -322,12 +336,12 @@ def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE
 
 
 @torch.no_grad()
-def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
+def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                          drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Raise the bottom faces of supports that a base hides (``h + 1, t - 1``), keeping
-    the drawing: template supports stand on their base (``C.SETTLE_BOTTOM_IDS`` on
-    ``C.SETTLE_BOTTOM_ON``).  (B, K, 3, 8) -> same."""
-    return _move_hidden_faces(blocks, ids=C.SETTLE_BOTTOM_IDS, face="bottom", coverers=C.SETTLE_BOTTOM_ON,
+    """Raise every bottom face that other parts hide (``h + 1, t - 1``), keeping the
+    drawing: a support stands on its base, a side panel on the seat it would
+    otherwise start inside.  (B, K, 3, 8) -> same."""
+    return _move_hidden_faces(blocks, ids=C.SETTLE_IDS, face="bottom", coverers=None,
                               size=size, rounds=rounds, drawn=drawn)[0]
 
 
@@ -446,11 +460,11 @@ _GROW = _grow_edits()
 
 
 def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
-    """Second pass of :func:`lower_hidden_tops`: a part whose top layer pokes into the
-    bottom layer of a part that stops one voxel short of covering it (a chair beam
-    running one voxel up into an arm bar that starts one voxel late) is lowered while
-    that part widens by one voxel to cover what the lowering bares; kept when the
-    drawing is unchanged."""
+    """Second pass of :func:`lower_hidden_tops`: a part whose top pokes into a part that
+    stops one voxel short of covering it (a chair beam running up into an arm bar
+    that starts one voxel late) is cut to end where that part begins, while that part
+    widens by one voxel to cover what the cut bares; kept when the drawing is
+    unchanged."""
     B, K = blocks.shape[:2]
     dev = blocks.device
     grow = _GROW
@@ -463,11 +477,12 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
                     continue
                 top = ri[1] + ri[4] - 1
                 for j, rj in enumerate(prog):
-                    if j == i or rj[0] not in grow or rj[1] != top:  # i pokes one layer into j's bottom
+                    # i's top pokes into j from below: i is cut to end where j begins
+                    if j == i or rj[0] not in grow or not ri[1] < rj[1] <= top < rj[1] + rj[4]:
                         continue
                     for edit in grow[rj[0]]:
                         c = [list(r) for r in prog]
-                        c[i][4] -= 1
+                        c[i][4] = rj[1] - ri[1]
                         for slot, d in edit:
                             c[j][1 + slot] += d
                         cands.append(c)
@@ -487,14 +502,137 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
     return blocks
 
 
-def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
-    """Write programs the templates' way without changing their drawings:
-    :func:`drop_hidden_blocks`, :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
-    :func:`retract_hidden_ends`.  (B, K, 3, 8) -> same."""
+@torch.no_grad()
+def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                       rounds: int = C.SETTLE_ROUNDS) -> torch.Tensor:
+    """Move the face two stacked parts share down while the drawing stays the same.
+
+    A support standing on a base of its own footprint draws the same column wherever
+    their shared face lies: no input can tell a 2-voxel base under a 6-voxel support
+    from a 1-voxel base under a 7-voxel one.  Of those programs this picks the one
+    with the lower part thinnest (``t = 1``).  Each round tries, per shape,
+    ``(h_i - 1, t_i + 1, t_j - 1)`` for every part ``i`` standing on a part ``j`` with
+    ``t_j > 1`` and keeps the first after which the two draw the same by themselves:
+    footprints that match only with a third part's help (a top over a cabinet's
+    panels) keep their face.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        rounds: at most this many voxels a face moves.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
     from img2prog.executor.symbolic import execute
 
-    blocks = drop_hidden_blocks(blocks, size=size)
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    todo = torch.arange(B, device=dev)
+    for _ in range(rounds):
+        rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
+        R = rows.shape[1]
+        ext = _id_mask(rows[..., 0], C.VERTICAL_EXTENTS)
+        h, t = rows[..., 1], rows[..., 4]
+        on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :]) & (t[:, None, :] > 1)
+        on &= ~torch.eye(R, dtype=torch.bool, device=dev)
+        s, i, j = on.nonzero(as_tuple=True)
+        if not len(s):
+            break
+        cand = rows[s].clone()
+        n = torch.arange(len(s), device=dev)
+        cand[n, i, 1] -= 1
+        cand[n, i, 4] += 1
+        cand[n, j, 4] -= 1
+        cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+        blk = torch.arange(K, device=dev)[None, :]
+        pair = ((blk == i[:, None] // C.NUM_STEPS) | (blk == j[:, None] // C.NUM_STEPS))[:, :, None, None]
+        old = execute(rows[s].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * pair, size=size)
+        same = _draws_as(cand * pair, old, size=size)
+        if not bool(same.any()):
+            break
+        first = torch.full((len(todo),), len(s), dtype=torch.long, device=dev)
+        first = first.scatter_reduce(0, s[same], n[same], "amin")
+        won = (first < len(s)).nonzero(as_tuple=True)[0]
+        blocks[todo[won]] = cand[first[won]]
+        todo = todo[won]
+    return blocks
+
+
+def _rotation_key(rows: torch.Tensor) -> torch.Tensor:
+    """(M, 8) rotated body rows -> (M,) float64 sort key of where the copy points: a
+    cross arm's direction ``k mod 4``; a segment's angle in degrees [0, 360) about its
+    first end point, 0 toward +a2, 90 toward -a1 (the templates' own measure)."""
+    d1 = (rows[:, 5] - rows[:, 2]).double()
+    d2 = (rows[:, 6] - rows[:, 3]).double()
+    angle = torch.rad2deg(torch.atan2(-d1, d2)).remainder(360.0)
+    # a rounding hair below 360 is 0 again: the same direction
+    angle = torch.where(angle > 360.0 - 1e-6, 0.0, angle)
+    return torch.where(rows[:, 0] == C.ID_BASE_LINE, rows[:, 6].remainder(4).double(), angle)
+
+
+@torch.no_grad()
+def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
+    """Start every rotation loop at its first copy in angle, keeping the drawing.
+
+    Four spokes from 0 or from 90 degrees are the same star: each copy of a rotation
+    loop could start it.  Of those that draw the same, this picks the copy pointing
+    at the least angle (:func:`_rotation_key`; a cross arm's direction taken mod 4).
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute, unroll_blocks
+
+    blocks = blocks.clone()
+    rot = (blocks[:, :, 0, 0] == C.ID_ROTATE) & _id_mask(blocks[:, :, 1, 0], C.ROTATABLE)
+    rot &= blocks[:, :, 0, 1] >= 1
+    b, k = rot.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    loops = blocks[b, k]  # (L, 3, 8)
+    copies = unroll_blocks(loops[:, None])  # (L, P, 8): copy q of each loop in order, then padding
+    L, P = copies.shape[:2]
+    real = torch.arange(P, device=blocks.device)[None, :] < loops[:, 0, 1, None].clamp(max=P)
+    cand = loops[:, None].expand(L, P, C.NUM_STEPS, C.ROW_WIDTH).clone()
+    cand[:, :, 1] = copies
+    arm = cand[:, :, 1, 0] == C.ID_BASE_LINE
+    cand[:, :, 1, 6] = torch.where(arm, cand[:, :, 1, 6].remainder(4), cand[:, :, 1, 6])
+    alone = execute(loops[:, None], size=size)
+    flat = cand.view(L * P, 1, C.NUM_STEPS, C.ROW_WIDTH)
+    same = _draws_as(flat, alone.repeat_interleave(P, 0), size=size).view(L, P) & real
+    key = torch.where(same, _rotation_key(copies.view(-1, C.ROW_WIDTH)).view(L, P), float("inf"))
+    pick = key.argmin(1)  # the first of equal keys: the earliest copy
+    blocks[b, k] = cand[torch.arange(L, device=blocks.device), pick]
+    return blocks
+
+
+def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
+    """Write programs one way without changing their drawings: the canonical form that
+    template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
+    inference ends with, so that programs drawing the same voxels compare equal where
+    no input could tell them apart.  :func:`drop_hidden_blocks`,
+    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`retract_hidden_ends`,
+    :func:`lower_shared_faces`, :func:`start_rotations_first`.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    blocks = blocks.clone()
     drawn = execute(blocks, size=size)  # what every step keeps
-    blocks = lower_hidden_tops(blocks, size=size, drawn=drawn)
-    blocks = raise_hidden_bottoms(blocks, size=size, drawn=drawn)
-    return retract_hidden_ends(blocks, size=size, drawn=drawn)
+    todo = torch.arange(len(blocks), device=blocks.device)
+    for _ in range(C.SETTLE_PASSES):
+        before = blocks[todo]
+        b, d = drop_hidden_blocks(before, size=size), drawn[todo]
+        b = lower_hidden_tops(b, size=size, drawn=d)
+        b = raise_hidden_bottoms(b, size=size, drawn=d)
+        b = retract_hidden_ends(b, size=size, drawn=d)
+        b = lower_shared_faces(b, size=size)
+        b = start_rotations_first(b, size=size)
+        blocks[todo] = b
+        todo = todo[(b != before).flatten(1).any(1)]
+        if not len(todo):
+            break
+    return blocks

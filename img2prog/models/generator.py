@@ -178,9 +178,9 @@ class ProgramGenerator(nn.Module):
                 when it raises the IoU with the target
                 (:func:`img2prog.executor.refine.polish_programs`); ``probs`` and
                 ``args`` stay the network's.
-            settle: drop the blocks other parts hide and lower the top faces they
-                hide, the drawing unchanged (:func:`img2prog.executor.refine.settle_programs`):
-                the templates' way of writing the same voxels.
+            settle: end with the canonical form of the program, the drawing
+                unchanged (:func:`img2prog.executor.refine.settle_programs`): how
+                template labels write the same voxels.
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``

@@ -41,9 +41,11 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
-    Returns the share of exactly right programs, the share whose execution equals the
-    target voxel for voxel (a part hidden inside another leaves its size ambiguous, so
-    some right shapes come from other programs), token accuracy over the live steps, and
+    Returns the share of exactly right programs (equal to the label: the template's
+    program in canonical form, :func:`img2prog.data.programs.sample_blocks`), the
+    share whose execution equals the target voxel for voxel (some shapes are drawn by
+    programs that the canonical form does not map to one, such as four legs written
+    as a 2 x 2 grid or as two loops of two), token accuracy over the live steps, and
     mean IoU of the symbolically executed prediction, overall and per category; ``refine``,
     ``polish`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
     """
@@ -114,8 +116,9 @@ class _GeneratorTask:
         return generator_loss(logits.float(), arg_logits.float(), blocks, live)
 
     def evaluate(self):
-        m = evaluate_generator(self.model, count=self.cfg.eval_count, seed=self.cfg.eval_seed, device=self.dev,
-                               settle=False)  # the network alone
+        # the network alone: no search against the input; its program is put in the
+        # canonical form the labels have (settling never looks at the input)
+        m = evaluate_generator(self.model, count=self.cfg.eval_count, seed=self.cfg.eval_seed, device=self.dev)
         return m, m["all"]["exact"] + m["all"]["iou"]
 
     def line(self, m):

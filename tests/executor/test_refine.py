@@ -3,9 +3,9 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, polish_programs, raise_hidden_bottoms,
-                                      refine_blocks, retract_hidden_ends,
-                                      settle_programs)
+from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, lower_shared_faces, polish_programs,
+                                      raise_hidden_bottoms, refine_blocks, retract_hidden_ends, settle_programs,
+                                      start_rotations_first)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -91,9 +91,15 @@ def test_polish_drops_a_block_that_only_hurts_or_hides():
     hidden = truth.clone()
     hidden[0, 2, 0] = torch.tensor([C.ID_SUPPORT_CUBOID, -10, 0, 0, 2, 2, 0, 0])  # inside the support
     off = hidden.clone()
-    off[0, 0, 0, 5] = 7  # and the seat one voxel narrow: polishing fixes it, settling drops the block
-    assert torch.equal(polish_programs(execute(truth), off, rounds=2), hidden)
+    off[0, 0, 0, 5] = 7  # and the seat one voxel narrow: polishing drops the block and fixes the seat
+    assert torch.equal(polish_programs(execute(truth), off, rounds=1), truth)
+    assert torch.equal(polish_programs(execute(truth), hidden), hidden)  # drawn exactly: left to settling
     assert torch.equal(drop_hidden_blocks(hidden), truth) and torch.equal(settle_programs(hidden), truth)
+    assert drop_hidden_blocks(hidden[:0]).shape == (0, 10, 3, 8)
+    # a wrong block written twice: neither copy alone can go, both do
+    twice = truth.clone()
+    twice[0, 2, 0] = twice[0, 3, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, 10, 10, 3, 2, 2, 0])
+    assert torch.equal(polish_programs(execute(truth), twice, rounds=1), truth)
 
 
 def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
@@ -122,6 +128,8 @@ def _slow_moves(rows):
         out += [[(r, 0, d), (r, 3, -d)] for r, row in enumerate(rows) if row[0] in ext]
         out += [[(i, 0, d), (i, 3, -d), (j, 3, d)] for i, ri in enumerate(rows) for j, rj in enumerate(rows)
                 if i != j and ri[0] in ext and rj[0] in ext and ri[1] == rj[1] + rj[4]]
+        for a, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
+            out += [[(r, a, -d), (r, a + 3, d)] for r, row in enumerate(rows) if row[0] in ids]
     return out
 
 
@@ -132,7 +140,20 @@ def _slow_polish(target, blocks, rounds):
         occ = execute(b[None], size=target.shape[-1])[0]
         return (occ & target).sum().item() / max((occ | target).sum().item(), 1)
 
+    def without(b, k):
+        return torch.stack([b[j] for j in range(len(b)) if j != k] + [torch.zeros_like(b[0])])
+
     cur, best = blocks.clone(), score(blocks)
+    if best < 1:  # hidden blocks go first, the first of them each time
+        drawn = execute(cur[None], size=target.shape[-1])
+        gone = True
+        while gone:
+            gone = False
+            for k in range(len(cur)):
+                if cur[k, 0, 0] != C.ID_VACANT and torch.equal(execute(without(cur, k)[None], size=target.shape[-1]),
+                                                               drawn):
+                    cur, gone = without(cur, k), True
+                    break
     for _ in range(rounds):
         if best == 1:
             break
@@ -197,12 +218,13 @@ def test_hidden_tops_are_lowered_and_the_drawing_kept():
     poke = arm(beam_t=5, bar_s1=-5, bar_r1=9)
     assert torch.equal(execute(poke), execute(arm()))
     assert torch.equal(lower_hidden_tops(poke), arm())
-    # legs are left alone (table legs run up into the top in some templates)
-    leg = torch.zeros(1, 10, 3, 8, dtype=torch.long)
-    leg[0, 0] = top()[0]
-    leg[0, 1] = leg_loop()[0]
-    leg[0, 1, 1, 4] = 13
-    assert torch.equal(lower_hidden_tops(leg), leg)
+    # legs in a loop too: a leg running up into the top ends where the top begins
+    truth = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    truth[0, 0] = top()[0]
+    truth[0, 1] = leg_loop()[0]
+    leg = truth.clone()
+    leg[0, 1, 1, 4] = 14  # [-16, -2): two layers into the top [-4, -2)
+    assert torch.equal(lower_hidden_tops(leg), truth)
 
 
 def test_hidden_tops_keep_every_drawing():
@@ -215,14 +237,22 @@ def test_hidden_tops_keep_every_drawing():
         assert torch.equal(execute(lower_hidden_tops(b)), execute(b))
 
 
-def test_template_programs_are_settled_already():
-    # the convention settling restores: template parts meet face to face, none is hidden
+def test_template_labels_are_settled_and_settling_is_a_fixed_point():
+    # labels are the canonical form: settling them again changes nothing, and settling
+    # the raw template programs kept every drawing
     from img2prog.data.programs import sample_blocks
 
-    truth = torch.from_numpy(sample_blocks({c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")},
-                                           300, [11])[0])
-    changed = (settle_programs(truth) != truth).flatten(1).any(1)
-    assert int(changed.sum()) <= 1  # 1 in 6,000 when measured
+    cats = {c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")}
+    raw = torch.from_numpy(sample_blocks(cats, 120, [11], settle=False)[0])
+    labels = torch.from_numpy(sample_blocks(cats, 120, [11])[0])
+    assert torch.equal(execute(labels), execute(raw))
+    assert bool((labels != raw).flatten(1).any(1).any())  # some hidden extents moved
+    assert torch.equal(settle_programs(labels), labels)
+    # programs with hidden overshoots (every top one layer up, where it hides) settle to a fixed point too
+    grown = labels.clone()
+    grown[..., 4] += (grown[..., 0] != C.ID_VACANT) & (grown[..., 0] < C.ID_LINE)
+    once = settle_programs(grown)
+    assert torch.equal(execute(once), execute(grown)) and torch.equal(settle_programs(once), once)
 
 
 def one(*rows):
@@ -238,15 +268,13 @@ def test_support_feet_hidden_in_a_base_are_raised():
     truth = one(base, [C.ID_SUPPORT_CYLINDER, -14, 0, 0, 10, 2, 0, 0])
     deep = one(base, [C.ID_SUPPORT_CYLINDER, -16, 0, 0, 12, 2, 0, 0])  # down through the base
     assert torch.equal(raise_hidden_bottoms(deep), truth) and torch.equal(settle_programs(deep), truth)
-    # under a star base the foot hides among the spokes, and the templates write it so: it stays
-    from img2prog.data.programs import sample_blocks
-    from img2prog.executor.refine import _move_hidden_faces
-
-    chairs = torch.from_numpy(sample_blocks({"chair": 1}, 200, [5])[0])
-    anywhere, _ = _move_hidden_faces(chairs, ids=C.SETTLE_BOTTOM_IDS, face="bottom", coverers=None, size=32, rounds=1)
-    star = chairs[(anywhere != chairs).flatten(1).any(1)]
-    assert len(star) and bool((star[..., 0] == C.ID_LINE).any(-1).any(-1).all())
-    assert torch.equal(raise_hidden_bottoms(star), star)
+    # a side panel starting inside the seat starts on it, however deep it began
+    seat = [C.ID_TOP_SQUARE, -6, 0, 0, 3, 8, 0, 0]  # a0 [-6, -3)
+    panel = one(seat, [C.ID_SIDEBOARD, -3, 0, -8, 6, 7, 2, 0])
+    for h in (-4, -6):
+        deep = one(seat, [C.ID_SIDEBOARD, h, 0, -8, 3 - h, 7, 2, 0])
+        assert torch.equal(execute(deep), execute(panel))
+        assert torch.equal(raise_hidden_bottoms(deep), panel)
 
 
 def test_bar_ends_hidden_in_a_back_are_pulled_back():
@@ -258,3 +286,42 @@ def test_bar_ends_hidden_in_a_back_are_pulled_back():
     legged = one([C.ID_BACK, 0, 9, -5, 10, 2, 10, 0], [C.ID_LEG_CUBOID, -16, 4, -6, 21, 2, 2, 0],
                  [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
     assert torch.equal(retract_hidden_ends(legged), legged)
+
+
+def test_a_face_two_parts_of_one_footprint_share_goes_down():
+    # a support on a base of its own footprint: no drawing shows where one ends
+    def stand(base_t):
+        return one([C.ID_BASE_CIRCLE, -16, 0, 0, base_t, 5, 0, 0],
+                   [C.ID_SUPPORT_CYLINDER, -16 + base_t, 0, 0, 12 - base_t, 5, 0, 0])
+
+    assert torch.equal(execute(stand(1)), execute(stand(3)))
+    assert torch.equal(lower_shared_faces(torch.cat([stand(3), stand(2), stand(1)])), torch.cat([stand(1)] * 3))
+    # a support narrower than its base: the face is seen, and stays
+    narrow = stand(3)
+    narrow[0, 1, 0, 5] = 2
+    assert torch.equal(lower_shared_faces(narrow), narrow) and torch.equal(settle_programs(narrow), narrow)
+
+
+def star(n, end):
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    b[0, 0, 0] = torch.tensor([C.ID_ROTATE, n, 1, 0, 0, 0, 0, 0])
+    b[0, 0, 1] = torch.tensor([C.ID_LINE, -14, 0, 0, -16, *end, 1])
+    return b
+
+
+def test_rotations_start_at_their_least_angle():
+    # four spokes from 90 degrees (toward -a1) are the star from 0 (toward +a2)
+    assert torch.equal(execute(star(4, (-8, 0))), execute(star(4, (0, 8))))
+    assert torch.equal(start_rotations_first(star(4, (-8, 0))), star(4, (0, 8)))
+    assert torch.equal(start_rotations_first(star(4, (0, 8))), star(4, (0, 8)))
+    # three spokes from 90 are not the star from 0: the least angle of its copies is its own
+    assert torch.equal(start_rotations_first(star(3, (-8, 0))), star(3, (-8, 0)))
+    # a cross arm's direction counts mod 4; a loop of copies 1, 2, 3, 4 starts at 0
+    arms = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    arms[:, 0, 0] = torch.tensor([C.ID_ROTATE, 4, 1, 0, 0, 0, 0, 0])
+    arms[:, 0, 1] = torch.tensor([C.ID_BASE_LINE, -16, 0, 0, 2, 9, 1, 0])
+    arms[1, 0, 1, 6] = 0
+    got = start_rotations_first(arms)
+    assert torch.equal(execute(got), execute(arms)) and torch.equal(got[0], arms[1]) and torch.equal(got[1], arms[1])
+    # settling ends with it; other programs pass through
+    assert torch.equal(settle_programs(star(4, (-8, 0))), star(4, (0, 8)))
