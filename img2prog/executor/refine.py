@@ -116,7 +116,10 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
       j's top, and it is the generator's commonest miss (a seat one layer too thick
       over a support one layer too short);
     * the start face of a part anchored at a corner moved by one along a1 or a2, its
-      far face kept: ``(s +- 1, r -+ 1)`` (a back starting one voxel late).
+      far face kept: ``(s +- 1, r -+ 1)`` (a back starting one voxel late);
+    * in a translation loop of such parts stepping along that axis, the faces the
+      copies turn to each other, or those they turn away, moved by one in every copy
+      (a pair of side panels one voxel too thick on their inner faces).
     """
     from img2prog.dsl.encoding import arg_mask
 
@@ -131,6 +134,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     on &= ~torch.eye(R, dtype=torch.bool, device=dev)
     single, edge, shared = used.nonzero(), ext.nonzero(), on.nonzero()
     starts = [(1, _id_mask(tok, C.START_FACES_A1).nonzero()), (2, _id_mask(tok, C.START_FACES_A2).nonzero())]
+    pairs = _loop_pairs(blocks)
 
     def col(n, v):
         return torch.full((n,), v, dtype=torch.long, device=dev)
@@ -150,7 +154,33 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
             n = len(start)
             out.append(torch.stack([start[:, 0], start[:, 1], col(n, slot), col(n, -d), start[:, 1], col(n, slot + 3),
                                     col(n, d), col(n, -1), col(n, 0), col(n, 0)], 1))
+        for slot, b, loop, body in pairs:
+            n = len(b)
+            # the faces copies turn to each other: (r + d, offset - d); those they turn away: (s - d, r + d, offset + d)
+            out.append(torch.stack([b, body, col(n, slot + 3), col(n, d), loop, col(n, slot + 1), col(n, -d),
+                                    col(n, -1), col(n, 0), col(n, 0)], 1))
+            out.append(torch.stack([b, body, col(n, slot), col(n, -d), body, col(n, slot + 3), col(n, d),
+                                    loop, col(n, slot + 1), col(n, d)], 1))
     return torch.cat(out)
+
+
+def _loop_pairs(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Translation loops over a corner-anchored part that step along a1 or a2:
+    ``(axis slot, shape, loop row, body row)`` index lists per axis (rows of the
+    flattened K * 3)."""
+    B, K = blocks.shape[:2]
+    tok = blocks[..., 0]
+    t0, t1 = tok[:, :, 0] == C.ID_TRANSLATE, tok[:, :, 1] == C.ID_TRANSLATE
+    pstep = 1 + t1.long()
+    ptok = tok.gather(2, pstep[..., None])[..., 0]
+    kk = torch.arange(K, device=blocks.device)[None, :] * C.NUM_STEPS
+    out = []
+    for slot, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
+        for step in (0, 1):
+            ok = t0 & (t1 if step else True) & _id_mask(ptok, ids) & (blocks[:, :, step, 2 + slot] != 0)
+            b, k = ok.nonzero(as_tuple=True)
+            out.append((slot, b, kk[0, k] + step, kk[0, k] + pstep[b, k]))
+    return out
 
 
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:

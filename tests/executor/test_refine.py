@@ -102,6 +102,22 @@ def test_polish_drops_a_block_that_only_hurts_or_hides():
     assert torch.equal(polish_programs(execute(truth), twice, rounds=1), truth)
 
 
+def test_polish_moves_start_faces_and_the_faces_of_loop_copies():
+    panels = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    panels[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0])
+    panels[0, 1, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 13, 0, 0, 0])
+    panels[0, 1, 1] = torch.tensor([C.ID_SIDEBOARD, -2, 0, -8, 6, 8, 3, 0])  # a2 [8, 11) and [21, 24)
+    target = execute(panels)
+    thick = panels.clone()  # inner faces one voxel in: [8, 12) and [20, 24)
+    thick[0, 1, 0, 4], thick[0, 1, 1, 6] = 12, 4
+    wide = panels.clone()  # outer faces one voxel out: [7, 11) and [21, 25)
+    wide[0, 1, 0, 4], wide[0, 1, 1, 3], wide[0, 1, 1, 6] = 14, -9, 4
+    late = panels.clone()  # starts one voxel late, ends right: [9, 11) and [22, 24)
+    late[0, 1, 1, 3], late[0, 1, 1, 6] = -7, 2
+    for off in (thick, wide, late):
+        assert torch.equal(polish_programs(target, off, rounds=1), panels)
+
+
 def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
     truth = torch.zeros(1, 10, 3, 8, dtype=torch.long)
     truth[0, 0] = top()[0]
@@ -118,7 +134,8 @@ def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
 
 
 def _slow_moves(rows):
-    """The edits of one program, by plain loops (the order polish_programs uses)."""
+    """The edits of one program, by plain loops (the order polish_programs uses):
+    arguments, bottom faces, shared faces, start faces, then the faces of loop copies."""
     ext = set(range(1, C.ID_LINE)) | {C.ID_BACK_SUPPORT}
     out = []
     for d in (-1, 1):
@@ -130,6 +147,17 @@ def _slow_moves(rows):
                 if i != j and ri[0] in ext and rj[0] in ext and ri[1] == rj[1] + rj[4]]
         for a, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
             out += [[(r, a, -d), (r, a + 3, d)] for r, row in enumerate(rows) if row[0] in ids]
+        for a, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
+            for step in (0, 1):
+                found = []
+                for k in range(len(rows) // 3):
+                    ids_k = [rows[3 * k + i][0] for i in range(3)]
+                    body = 3 * k + (2 if ids_k[1] == C.ID_TRANSLATE else 1)
+                    if (ids_k[0] == C.ID_TRANSLATE and (step == 0 or ids_k[1] == C.ID_TRANSLATE)
+                            and rows[body][0] in ids and rows[3 * k + step][1 + a + 1] != 0):
+                        found.append((3 * k + step, body))
+                out += [[(body, a + 3, d), (loop, a + 1, -d)] for loop, body in found]
+                out += [[(body, a, -d), (body, a + 3, d), (loop, a + 1, d)] for loop, body in found]
     return out
 
 
