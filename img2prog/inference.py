@@ -86,12 +86,13 @@ def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]
 
 def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batch_size: int = 64,
                  progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
-                 polish: int = C.POLISH_ROUNDS, settle: bool = True) -> list[dict]:
+                 polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS, settle: bool = True) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
     ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
     and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means, also
     per first-level folder of ``src`` as ``by_folder`` when there are several).
-    ``refine``, ``polish`` and ``settle`` as in :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
+    ``refine``, ``polish``, ``retry`` and ``settle`` as in
+    :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
     from tqdm import tqdm
 
     from img2prog.dsl.encoding import from_blocks
@@ -114,7 +115,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
         x = torch.from_numpy(np.stack([v for _, v, _ in chunk])).to(device).float().unsqueeze(1)
         if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
             x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
-        blocks = model.infer(x, refine=refine, polish=polish, settle=settle)["blocks"]
+        blocks = model.infer(x, refine=refine, polish=polish, retry=retry, settle=settle)["blocks"]
         pred = execute(blocks).cpu().numpy()
         for (name, vox, folder), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
             prog = from_blocks(blk)
@@ -149,10 +150,10 @@ def _means(rows: list[dict]) -> dict:
 
 
 def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0,
-                refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS,
+                refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS,
                 settle: bool = True) -> dict:
-    """ms per shape of greedy program inference (canvas execution, ``refine``, ``polish``
-    and ``settle`` included)."""
+    """ms per shape of greedy program inference (canvas execution, ``refine``, ``polish``,
+    ``retry`` and ``settle`` included)."""
     import time
 
     from img2prog.data.programs import sample_blocks
@@ -162,13 +163,13 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     model = load_generator(weights, device=device)
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
     x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
-    model.infer(x[:batch], refine=refine, polish=polish, settle=settle)  # warm-up
+    model.infer(x[:batch], refine=refine, polish=polish, retry=retry, settle=settle)  # warm-up
     t0 = time.perf_counter()
     for s in range(0, count, batch):
-        model.infer(x[s:s + batch], refine=refine, polish=polish, settle=settle)
+        model.infer(x[s:s + batch], refine=refine, polish=polish, retry=retry, settle=settle)
     if device.type == "cuda":
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
-    return {"batch": batch, "refine": refine, "polish": polish, "settle": settle, "shapes": count,
+    return {"batch": batch, "refine": refine, "polish": polish, "retry": retry, "settle": settle, "shapes": count,
             "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
             "threads": torch.get_num_threads(), "load_average": round(os.getloadavg()[0], 2)}

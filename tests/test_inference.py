@@ -92,6 +92,24 @@ def test_shipped_generator_infers_a_template_shape():
     assert alone >= 0.9 and refined >= 0.97 and polished >= refined  # 5,000 held-out shapes: 0.962, 0.993, 0.998
 
 
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_retry_finds_a_missed_part():
+    import torch
+
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+    from img2prog.metrics.shape import iou_batch
+
+    model = load_generator()
+    truth = torch.from_numpy(sample_blocks({"chair": 1, "table": 1}, 219, [5])[0][217:])  # two near misses
+    target = execute(truth).unsqueeze(1).float()
+    plain = model.infer(target, refine=6, polish=8)["blocks"]
+    again = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    before, after = iou_batch(target[:, 0] > 0, execute(plain)), iou_batch(target[:, 0] > 0, execute(again))
+    assert bool((before < 1).all()) and bool((after > before).all()) and float(after[1]) == 1.0
+
+
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")
 def test_shipped_neural_executor_draws_held_out_blocks():
     from img2prog.inference import load_neural_executor

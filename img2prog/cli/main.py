@@ -153,7 +153,7 @@ def cmd_evaluate(a) -> int:
         res = {**search, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
                                               progress=not a.quiet, **search)}
     else:
-        for opt in ("refine", "polish"):
+        for opt in ("refine", "polish", "retry"):
             if getattr(a, opt) is not None:
                 raise InputError(f"--{opt} is an option of `evaluate generator`")
         if a.no_settle:
@@ -174,9 +174,9 @@ def cmd_evaluate(a) -> int:
 
 
 def _search(a) -> dict:
-    """--refine and --polish, checked, with their defaults."""
+    """--refine, --polish and --retry, checked, with their defaults."""
     out = {}
-    for opt, default in (("refine", C.REFINE_SLOTS), ("polish", C.POLISH_ROUNDS)):
+    for opt, default in (("refine", C.REFINE_SLOTS), ("polish", C.POLISH_ROUNDS), ("retry", C.RETRY_BLOCKS)):
         v = getattr(a, opt)
         if v is not None and v < 0:
             raise InputError(f"--{opt}: expected a count >= 0, got {v}")
@@ -245,6 +245,9 @@ REFINE_HELP = (f"second choices tried for K argument slots per block, kept when 
                f"the input (0: the network alone; default {C.REFINE_SLOTS})")
 POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a face moved), each kept when it "
                f"raises the IoU with the input (0: none; default {C.POLISH_ROUNDS})")
+RETRY_HELP = (f"then decode shapes not drawn exactly (IoU >= {C.RETRY_MIN_IOU}) again, once for each of their B least "
+              "certain blocks with its first token set to the second choice; the best drawing is kept when it "
+              f"raises the IoU (0: none; default {C.RETRY_BLOCKS})")
 SETTLE_HELP = ("keep the program as the network and the search wrote it (default: its canonical form, as template "
                "labels are written: hidden blocks dropped, hidden faces moved to where parts meet, a face two parts "
                "of one footprint share lowered, rotations started at their least angle; the drawing unchanged)")
@@ -311,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
     i.add_argument("--polish", type=int, metavar="R", help=POLISH_HELP)
+    i.add_argument("--retry", type=int, metavar="B", help=RETRY_HELP)
     i.add_argument("--no-settle", action="store_true", help=SETTLE_HELP)
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
@@ -323,6 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, help="also write the result here")
     ev.add_argument("--refine", type=int, metavar="K", help="generator: " + REFINE_HELP)
     ev.add_argument("--polish", type=int, metavar="R", help="generator: " + POLISH_HELP)
+    ev.add_argument("--retry", type=int, metavar="B", help="generator: " + RETRY_HELP)
     ev.add_argument("--no-settle", action="store_true", help="generator: " + SETTLE_HELP)
     ev.add_argument("--threads", type=int)
     ev.add_argument("--device")
@@ -356,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
     b.add_argument("--polish", type=int, metavar="R", help="infer: " + POLISH_HELP)
+    b.add_argument("--retry", type=int, metavar="B", help="infer: " + RETRY_HELP)
     b.add_argument("--no-settle", action="store_true", help="infer: " + SETTLE_HELP)
     b.add_argument("--count", type=int,
                    help="template programs (executor 1024, infer 256, render 200 split over chair and table)")

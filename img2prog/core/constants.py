@@ -37,6 +37,13 @@ REFINE_SLOTS: int = 6
 REFINE_MIN_P: float = 0.01
 """Refinement tries a slot's second-choice value only when the generator gives it at
 least this probability."""
+RETRY_BLOCKS: int = 4
+"""Inference's default ``retry``: blocks decoded again with their second-choice first
+token, for a shape polishing left near its input
+(:meth:`img2prog.models.generator.ProgramGenerator.infer`)."""
+RETRY_MIN_IOU: float = 0.9
+"""Only shapes drawn at least this well are retried: a near miss is a part missed,
+added or mistaken; an input far from every program gains little from a second choice."""
 POLISH_ROUNDS: int = 8
 """Default of ``--polish``: whole-program edits tried, one after another, per shape
 (:func:`img2prog.executor.refine.polish_programs`)."""

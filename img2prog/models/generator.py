@@ -163,7 +163,8 @@ class ProgramGenerator(nn.Module):
     # -- inference
     @torch.no_grad()
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
-              polish: int = 0, settle: bool = True) -> dict[str, torch.Tensor]:
+              polish: int = 0, retry: int = 0, settle: bool = True,
+              force: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
         Args:
@@ -178,9 +179,18 @@ class ProgramGenerator(nn.Module):
                 when it raises the IoU with the target
                 (:func:`img2prog.executor.refine.polish_programs`); ``probs`` and
                 ``args`` stay the network's.
+            retry: shapes still not drawn exactly with an IoU of at least
+                ``C.RETRY_MIN_IOU`` are decoded again, once for each of their
+                ``retry`` least certain blocks (up to the first vacant one) with that
+                block's first token set to the network's second choice (a block
+                missed, a block added where the program should stop, a wrong part),
+                refined and polished alike; the best drawing is kept when it raises
+                the IoU.
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.
+            force: (B, K) int64 first tokens to decode block k with (-1: the
+                network's choice).
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
@@ -200,6 +210,8 @@ class ProgramGenerator(nn.Module):
         raw = target.new_zeros(B, K, C.NUM_STEPS, C.MAX_ARGS)
         done = torch.zeros(B, dtype=torch.bool, device=dev)
         canvas = torch.zeros_like(target)
+        margin = target.new_full((B, K), float("inf"))  # how sure each block's first token was
+        second = torch.zeros(B, K, dtype=torch.long, device=dev)  # and the runner-up
         target_stem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
         h = target.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)
@@ -222,6 +234,13 @@ class ProgramGenerator(nn.Module):
             for s in range(C.NUM_STEPS):
                 logits, state = self._steps(hk, prev_tok, prev_args, state)
                 tok = logits.argmax(-1)
+                if s == 0:
+                    top = logits.float().softmax(-1).topk(2, -1)
+                    margin[idx, k] = (top.values[:, 0] - top.values[:, 1]).to(margin.dtype)
+                    second[idx, k] = top.indices[:, 1]
+                    if force is not None:
+                        f = force[idx, k]
+                        tok = torch.where(f >= 0, f, tok)
                 alog = self._arg_logits(state[0], tok).float()
                 a = alog.argmax(-1) + C.ARG_MIN
                 if refine:
@@ -234,6 +253,7 @@ class ProgramGenerator(nn.Module):
                     raw[idx, k, s] = expected_args(alog).to(raw.dtype)
                 prev_tok, prev_args = tok, a.to(target.dtype)
             blk = _mask_unused(blk)
+            blk[blk[:, 0, 0] == C.ID_VACANT] = 0  # a vacant first token stops the program: the block is empty
             if refine:
                 p, i = alt_p.flatten(1).topk(min(refine, C.NUM_STEPS * C.MAX_ARGS), 1)
                 moves = torch.stack([torch.where(p >= C.REFINE_MIN_P, i // C.MAX_ARGS, -1), i % C.MAX_ARGS,
@@ -248,12 +268,43 @@ class ProgramGenerator(nn.Module):
         blocks = _mask_unused(blocks)
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
+        if retry:
+            blocks = self._retry(target, blocks, margin, second, retry=retry, refine=refine, polish=polish)
         if settle:
             blocks = settle_programs(blocks, size=N)
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
         return out
+
+
+    def _retry(self, target, blocks, margin, second, *, retry: int, refine: int, polish: int) -> torch.Tensor:
+        """The ``retry`` step of :meth:`infer`: (B, K, 3, 8) -> same."""
+        from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
+
+        tgt = target[:, 0] > 0.5
+        cur = iou_batch(tgt, execute(blocks, size=tgt.shape[-1]))
+        near = ((cur < 1) & (cur >= C.RETRY_MIN_IOU)).nonzero(as_tuple=True)[0]
+        if not near.numel():
+            return blocks
+        m, k = margin[near].topk(min(retry, margin.shape[1]), 1, largest=False)
+        shape = near[:, None].expand_as(k)
+        ok = torch.isfinite(m)  # blocks decoded: up to and including the first vacant one
+        shape, k = shape[ok], k[ok]
+        force = torch.full((len(shape), margin.shape[1]), -1, dtype=torch.long, device=blocks.device)
+        force[torch.arange(len(shape), device=blocks.device), k] = second[shape, k]
+        alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, force=force)["blocks"]
+        sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
+        best = cur.clone().scatter_reduce(0, shape, sc, "amax")
+        won = (best > cur + 1e-7).nonzero(as_tuple=True)[0]
+        if won.numel():
+            hit = (sc >= best[shape]) & (best[shape] > cur[shape] + 1e-7)
+            first = torch.full_like(cur, len(sc), dtype=torch.long).scatter_reduce(
+                0, shape[hit], torch.arange(len(sc), device=sc.device)[hit], "amin")
+            blocks = blocks.clone()
+            blocks[won] = alt[first[won]]
+        return blocks
 
 
 ARG_SCALE = 8.0

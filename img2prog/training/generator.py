@@ -37,7 +37,7 @@ PRESETS = {
 def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = 1_000_003,
                        categories=("table", "chair"), batch: int = 250, device=None,
                        progress: bool = False, refine: int = 0,
-                       polish: int = 0, settle: bool = True) -> dict:
+                       polish: int = 0, retry: int = 0, settle: bool = True) -> dict:
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
@@ -47,7 +47,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     programs that the canonical form does not map to one, such as four legs written
     as a 2 x 2 grid or as two loops of two), token accuracy over the live steps, and
     mean IoU of the symbolically executed prediction, overall and per category; ``refine``,
-    ``polish`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
+    ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
     """
     from tqdm import tqdm
 
@@ -65,7 +65,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
         gt = torch.from_numpy(blocks[s:s + batch]).to(device)
         target = execute(gt, size=N)
-        pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, settle=settle)["blocks"]
+        pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, retry=retry,
+                           settle=settle)["blocks"]
         live = live_blocks(gt)
         tok_ok = ((pred[..., 0] == gt[..., 0]) & live[..., None]).sum((1, 2))
         tok_n = live.sum(1) * C.NUM_STEPS

@@ -158,3 +158,14 @@ def test_batched_inference_matches_one_shape_at_a_time():
         one = model.infer(target[i:i + 1], refine=3, soft=True)
         assert torch.equal(out["blocks"][i], one["blocks"][0])
         assert torch.allclose(out["probs"][i], one["probs"][0], atol=1e-9)
+
+
+def test_forced_first_tokens():
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY).eval()
+    target = execute(batch(6, seed=4), size=16).unsqueeze(1).float()
+    force = torch.full((6, 10), -1, dtype=torch.long)
+    force[:, 0] = C.ID_TOP_SQUARE
+    force[:3, 1] = C.ID_VACANT
+    got = model.infer(target, force=force, settle=False)["blocks"]
+    assert bool((got[:, 0, 0, 0] == C.ID_TOP_SQUARE).all()) and bool((got[:3, 1:] == 0).all())
