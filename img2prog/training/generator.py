@@ -44,14 +44,16 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     Returns the share of exactly right programs (equal to the label: the template's
     program in canonical form, :func:`img2prog.data.programs.sample_blocks`), the
     share whose execution equals the target voxel for voxel (some shapes are drawn by
-    programs that the canonical form does not map to one, such as four legs written
-    as a 2 x 2 grid or as two loops of two), token accuracy over the live steps, and
-    mean IoU of the symbolically executed prediction, overall and per category; ``refine``,
+    programs that the canonical form does not map to one: a chair's back posts run up
+    beside a narrower back, or a back as wide as the posts), token accuracy over the
+    live steps, mean IoU of the symbolically executed prediction, and the share of labels that
+    settling rewrote (``labels_settled``), overall and per category; ``refine``,
     ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
     """
     from tqdm import tqdm
 
     from img2prog.data.programs import sample_blocks
+    from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import iou_batch
 
@@ -59,11 +61,13 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     was = model.training
     model.eval()
     N = model.cfg.grid
-    blocks, cats = sample_blocks({c: 1.0 for c in categories}, count, seed)
-    stats = {c: {"n": 0, "exact": 0, "voxel_exact": 0, "tok_ok": 0, "tok_n": 0, "iou": 0.0}
+    raw, cats = sample_blocks({c: 1.0 for c in categories}, count, seed, settle=False)
+    stats = {c: {"n": 0, "exact": 0, "voxel_exact": 0, "tok_ok": 0, "tok_n": 0, "iou": 0.0, "relabelled": 0}
              for c in ["all", *categories]}
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
-        gt = torch.from_numpy(blocks[s:s + batch]).to(device)
+        template = torch.from_numpy(raw[s:s + batch]).to(device)
+        gt = settle_programs(template)  # the labels, as sample_blocks writes them
+        relabelled = (gt != template).flatten(1).any(1)
         target = execute(gt, size=N)
         pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, retry=retry,
                            settle=settle)["blocks"]
@@ -83,12 +87,14 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                 st["tok_ok"] += int(tok_ok[i])
                 st["tok_n"] += int(tok_n[i])
                 st["iou"] += float(ious[i])
+                st["relabelled"] += int(relabelled[i])
     model.train(was)
     out = {}
     for key, st in stats.items():
         n = max(st["n"], 1)
         out[key] = {"shapes": st["n"], "exact": st["exact"] / n, "voxel_exact": st["voxel_exact"] / n,
-                    "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n}
+                    "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n,
+                    "labels_settled": st["relabelled"] / n}
     return out
 
 

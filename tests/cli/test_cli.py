@@ -81,6 +81,8 @@ def test_show_and_metrics(prog, tmp_path, capsys):
     (["infer", "{good}", "--out", "{tmp}/i", "--polish", "-1"], "--polish: expected a count >= 0, got -1"),
     (["bench", "infer", "--refine", "-2"], "--refine: expected a count >= 0, got -2"),
     (["evaluate", "executor", "--polish", "2"], "--polish is an option of `evaluate generator`"),
+    (["evaluate", "executor", "--retry", "1"], "--retry is an option of `evaluate generator`"),
+    (["infer", "{good}", "--out", "{tmp}/i", "--retry", "-3"], "--retry: expected a count >= 0, got -3"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, args, message):
     (tmp_path / "bad.prog").write_text("Draw(Top, Square, P=(7, 0, 0), G=(2, 11))\nDraw(Top, Square, P=(x, 0, 0), G=(2, 11))\n")
