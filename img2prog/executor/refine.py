@@ -533,6 +533,7 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
 
 
 @torch.no_grad()
+@torch.no_grad()
 def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                        rounds: int = C.SETTLE_ROUNDS) -> torch.Tensor:
     """Move the face two stacked parts share down while the drawing stays the same.
@@ -628,6 +629,7 @@ def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> t
     copies = unroll_blocks(loops[:, None])  # (L, P, 8): copy q of each loop in order, then padding
     L, P = copies.shape[:2]
     real = torch.arange(P, device=blocks.device)[None, :] < loops[:, 0, 1, None].clamp(max=P)
+    real &= copies[..., 0] != C.ID_VACANT  # an invalid loop unrolls to nothing: it stays as written
     cand = loops[:, None].expand(L, P, C.NUM_STEPS, C.ROW_WIDTH).clone()
     cand[:, :, 1] = copies
     arm = cand[:, :, 1, 0] == C.ID_BASE_LINE
@@ -636,8 +638,9 @@ def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> t
     flat = cand.view(L * P, 1, C.NUM_STEPS, C.ROW_WIDTH)
     same = _draws_as(flat, alone.repeat_interleave(P, 0), size=size).view(L, P) & real
     key = torch.where(same, _rotation_key(copies.view(-1, C.ROW_WIDTH)).view(L, P), float("inf"))
-    pick = key.argmin(1)  # the first of equal keys: the earliest copy
-    blocks[b, k] = cand[torch.arange(L, device=blocks.device), pick]
+    least, pick = key.min(1)  # the first of equal keys: the earliest copy
+    ok = torch.isfinite(least)
+    blocks[b[ok], k[ok]] = cand[torch.arange(L, device=blocks.device)[ok], pick[ok]]
     return blocks
 
 

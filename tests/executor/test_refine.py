@@ -353,3 +353,6 @@ def test_rotations_start_at_their_least_angle():
     assert torch.equal(execute(got), execute(arms)) and torch.equal(got[0], arms[1]) and torch.equal(got[1], arms[1])
     # settling ends with it; other programs pass through
     assert torch.equal(settle_programs(star(4, (-8, 0))), star(4, (0, 8)))
+    broken = star(4, (-8, 0))
+    broken[0, 0, 2, 0] = C.ID_LEG_CUBOID  # [R, P, P] is no block: it draws nothing, and stays
+    assert torch.equal(start_rotations_first(broken), broken)
