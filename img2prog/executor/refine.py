@@ -183,6 +183,25 @@ def _loop_pairs(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.Ten
     return out
 
 
+def first_best(score: torch.Tensor, group: torch.Tensor, current: torch.Tensor, *,
+               eps: float = 1e-7) -> torch.Tensor:
+    """Per group, the first candidate of the best score, where that score beats the
+    group's ``current`` one by more than ``eps``.
+
+    Args:
+        score: (M,) candidate scores.
+        group: (M,) int64 the group (shape) of each candidate.
+        current: (G,) the groups' scores so far.
+
+    Returns:
+        (G,) int64 candidate index, M for the groups no candidate improves.
+    """
+    best = current.clone().scatter_reduce(0, group, score.to(current.dtype), "amax")
+    hit = (score >= best[group]) & (best[group] > current[group] + eps)
+    idx = torch.arange(len(score), device=score.device)
+    return torch.full_like(current, len(score), dtype=torch.long).scatter_reduce(0, group[hit], idx[hit], "amin")
+
+
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     """(B, N, N, N) bool -> the voxels within ``r`` steps along each axis (a cube of
     side 2r + 1) of a true one; shifted ORs (40x faster than max_pool3d on CPU, measured
@@ -321,16 +340,10 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         # a dropped block wins ties: of two programs drawing as well, the shorter
         raw = iou(cand, shape)
         sc = raw + torch.cat([torch.zeros(M), torch.full((len(dl),), C.DROP_BONUS)]).to(cand.device)
-        M = len(cand)
-        k = torch.arange(M, device=cand.device)
-        best = torch.full((len(blocks),), -1.0, device=sc.device).scatter_reduce(0, shape, sc, "amax")
-        gain = best[live] > cur[live] + 1e-7
+        first = first_best(sc, shape, cur)
+        gain = first[live] < len(cand)
         if not bool(gain.any()):
             break
-        # the first candidate reaching each shape's best score
-        hit = (sc >= best[shape]) & (best[shape] > cur[shape] + 1e-7)
-        first = torch.full((len(blocks),), M, device=sc.device, dtype=torch.long)
-        first = first.scatter_reduce(0, shape[hit], k[hit], "amin")
         won = live[gain]
         blocks[won] = cand[first[won]]
         cur[won] = raw[first[won]]

@@ -277,9 +277,9 @@ class ProgramGenerator(nn.Module):
             out.update(probs=probs, args=raw)
         return out
 
-
     def _retry(self, target, blocks, margin, second, *, retry: int, refine: int, polish: int) -> torch.Tensor:
         """The ``retry`` step of :meth:`infer`: (B, K, 3, 8) -> same."""
+        from img2prog.executor.refine import first_best
         from img2prog.executor.symbolic import execute
         from img2prog.metrics.shape import iou_batch
 
@@ -296,14 +296,10 @@ class ProgramGenerator(nn.Module):
         force[torch.arange(len(shape), device=blocks.device), k] = second[shape, k]
         alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, force=force)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
-        best = cur.clone().scatter_reduce(0, shape, sc, "amax")
-        won = (best > cur + 1e-7).nonzero(as_tuple=True)[0]
-        if won.numel():
-            hit = (sc >= best[shape]) & (best[shape] > cur[shape] + 1e-7)
-            first = torch.full_like(cur, len(sc), dtype=torch.long).scatter_reduce(
-                0, shape[hit], torch.arange(len(sc), device=sc.device)[hit], "amin")
-            blocks = blocks.clone()
-            blocks[won] = alt[first[won]]
+        first = first_best(sc, shape, cur)
+        won = (first < len(sc)).nonzero(as_tuple=True)[0]
+        blocks = blocks.clone()
+        blocks[won] = alt[first[won]]
         return blocks
 
 
