@@ -125,14 +125,11 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
 
     B = blocks.shape[0]
     rows = blocks.reshape(B, -1, C.ROW_WIDTH)
-    R, dev = rows.shape[1], blocks.device
+    dev = blocks.device
     tok = rows[..., 0]
     used = arg_mask(tok)  # (B, R, 7); none for vacant rows
     ext = _id_mask(tok, C.VERTICAL_EXTENTS)  # (B, R)
-    h, t = rows[..., 1], rows[..., 4]
-    on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
-    on &= ~torch.eye(R, dtype=torch.bool, device=dev)
-    single, edge, shared = used.nonzero(), ext.nonzero(), on.nonzero()
+    single, edge, shared = used.nonzero(), ext.nonzero(), _stacked(rows).nonzero()
     starts = [(1, _id_mask(tok, C.START_FACES_A1).nonzero()), (2, _id_mask(tok, C.START_FACES_A2).nonzero())]
     pairs = _loop_pairs(blocks)
 
@@ -162,6 +159,14 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
             out.append(torch.stack([b, body, col(n, slot), col(n, -d), body, col(n, slot + 3), col(n, d),
                                     loop, col(n, slot + 1), col(n, d)], 1))
     return torch.cat(out)
+
+
+def _stacked(rows: torch.Tensor) -> torch.Tensor:
+    """(B, R, 8) rows -> (B, R, R) bool: part i stands on part j (``h_i = h_j + t_j``)."""
+    ext = _id_mask(rows[..., 0], C.VERTICAL_EXTENTS)
+    h, t = rows[..., 1], rows[..., 4]
+    on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :])
+    return on & ~torch.eye(rows.shape[1], dtype=torch.bool, device=rows.device)
 
 
 def _loop_pairs(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]:
@@ -537,15 +542,13 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
         same = _draws_as(cand, drawn[own], size=size)
         if not bool(same.any()):
             break
-        first = torch.full((B,), len(cand), dtype=torch.long, device=dev)
-        first = first.scatter_reduce(0, own[same], same.nonzero(as_tuple=True)[0], "amin")
+        first = first_best(same.float(), own, torch.zeros(B, device=dev))  # the first that draws the same
         won = (first < len(cand)).nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
         blocks[won] = cand[first[won]]
     return blocks
 
 
-@torch.no_grad()
 @torch.no_grad()
 def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                        rounds: int = C.SETTLE_ROUNDS) -> torch.Tensor:
@@ -576,12 +579,7 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     todo = torch.arange(B, device=dev)
     for _ in range(rounds):
         rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
-        R = rows.shape[1]
-        ext = _id_mask(rows[..., 0], C.VERTICAL_EXTENTS)
-        h, t = rows[..., 1], rows[..., 4]
-        on = ext[:, :, None] & ext[:, None, :] & (h[:, :, None] == (h + t)[:, None, :]) & (t[:, None, :] > 1)
-        on &= ~torch.eye(R, dtype=torch.bool, device=dev)
-        s, i, j = on.nonzero(as_tuple=True)
+        s, i, j = (_stacked(rows) & (rows[:, None, :, 4] > 1)).nonzero(as_tuple=True)
         if not len(s):
             break
         cand = rows[s].clone()
@@ -596,8 +594,7 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         same = _draws_as(cand * pair, old, size=size)
         if not bool(same.any()):
             break
-        first = torch.full((len(todo),), len(s), dtype=torch.long, device=dev)
-        first = first.scatter_reduce(0, s[same], n[same], "amin")
+        first = first_best(same.float(), s, torch.zeros(len(todo), device=dev))  # the first that draws the same
         won = (first < len(s)).nonzero(as_tuple=True)[0]
         blocks[todo[won]] = cand[first[won]]
         todo = todo[won]
