@@ -52,6 +52,9 @@ DROP_BONUS: float = 1e-6
 (an IoU step of one voxel in a 32^3 grid is at least 3e-5)."""
 POLISH_REACH: int = 2
 """Polishing edits only parts within this many voxels of a wrong voxel."""
+BACK_REFIT: tuple[int, int, int, int] = (2, 3, 4, 2)
+"""The tilted-back refit's grid (:func:`img2prog.executor.refine.refit_backs`): bottom
+face +-2, top face +-3, every tilt 0..4, a1 start +-2 (875 edits per back)."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.
@@ -117,6 +120,11 @@ CORNER_CUBOIDS = frozenset({ID_LEG_CUBOID, ID_HORIZONTAL_BAR, ID_VERTICAL_BOARD,
 CENTRED_RECTANGLES = frozenset({ID_TOP_RECTANGLE, ID_LAYER_RECTANGLE})
 CENTRED_SQUARES = frozenset({ID_TOP_SQUARE, ID_SUPPORT_CUBOID, ID_BASE_SQUARE})
 DISCS = frozenset({ID_TOP_CIRCLE, ID_SUPPORT_CYLINDER, ID_BASE_CIRCLE})
+SQUARE_OF_DISC = {ID_TOP_CIRCLE: ID_TOP_SQUARE, ID_SUPPORT_CYLINDER: ID_SUPPORT_CUBOID,
+                  ID_BASE_CIRCLE: ID_BASE_SQUARE}
+"""Each disc and the square of the same arguments (same semantics, same argument layout)."""
+SQUARE_OF_RECTANGLE = {ID_TOP_RECTANGLE: ID_TOP_SQUARE}
+"""A centred rectangle and the square of its shorter radius (arguments ``h, a1, a2, t, r``)."""
 ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})
 """The only bodies a Rotation loop may hold."""
 START_FACES_A1 = CORNER_CUBOIDS | {ID_BACK}
@@ -133,9 +141,10 @@ SETTLE_PASSES: int = 3
 """Settling repeats its steps on the programs the last pass changed, at most this often
 (one step can bare a move for an earlier one)."""
 SETTLE_END_IDS = frozenset({ID_HORIZONTAL_BAR})
+SETTLE_CENTRED_END_IDS = frozenset({ID_SIDEBOARD})
 SETTLE_END_IN = frozenset({ID_BACK})
-"""Bars whose +a1 ends, hidden in a back, inference pulls back
-(:func:`img2prog.executor.refine.retract_hidden_ends`)."""
+"""Bars (a corner and a span along a1) and panels (centred on a1) whose +a1 ends,
+hidden in a back, settling pulls back (:func:`img2prog.executor.refine.retract_hidden_ends`)."""
 
 DISC_RADIUS_SCALE: float = 1.01
 """A disc holds the voxels whose centre lies within 1.01 r of its centre."""

@@ -119,7 +119,10 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
       far face kept: ``(s +- 1, r -+ 1)`` (a back starting one voxel late);
     * in a translation loop of such parts stepping along that axis, the faces the
       copies turn to each other, or those they turn away, moved by one in every copy
-      (a pair of side panels one voxel too thick on their inner faces).
+      (a pair of side panels one voxel too thick on their inner faces);
+    * a disc made the square of its arguments or a square the disc, its radius kept or
+      moved by one (a circle base of radius 9 drawn as a square one of radius 8).
+      Slot -1 of such an edit is the statement ID.
     """
     from img2prog.dsl.encoding import arg_mask
 
@@ -158,7 +161,25 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
                                     col(n, -1), col(n, 0), col(n, 0)], 1))
             out.append(torch.stack([b, body, col(n, slot), col(n, -d), body, col(n, slot + 3), col(n, d),
                                     loop, col(n, slot + 1), col(n, d)], 1))
+    # a disc written as the square of its arguments or the other way, radius kept or +-1
+    # (slot -1 edits the statement ID: its partner is one ID away)
+    swap, partner = _swaps(tok)
+    for d in (0, -1, 1):
+        n = len(swap)
+        out.append(torch.stack([swap[:, 0], swap[:, 1], col(n, -1), partner, swap[:, 1], col(n, 4), col(n, d),
+                                col(n, -1), col(n, 0), col(n, 0)], 1))
     return torch.cat(out)
+
+
+def _swaps(tok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, R) statement IDs -> (S, 2) (shape, row) of discs and their squares, and (S,)
+    the ID change to the partner."""
+    table = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=tok.device)
+    for disc, square in C.SQUARE_OF_DISC.items():
+        table[disc], table[square] = square - disc, disc - square
+    delta = table[tok.clamp(0, C.VOCAB_SIZE - 1)]
+    where = (delta != 0).nonzero()
+    return where, delta[where[:, 0], where[:, 1]]
 
 
 def _stacked(rows: torch.Tensor) -> torch.Tensor:
@@ -356,6 +377,90 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     return blocks
 
 
+def _back_grid(device) -> torch.Tensor:
+    """(G, 4) the :func:`refit_backs` edits ``(dh, dt, tilt, ds)``: bottom face moved by
+    dh (the parts under it following), top face by dt, the tilt set, the a1 start
+    moved by ds."""
+    r = C.BACK_REFIT
+    axes = [torch.arange(-r[0], r[0] + 1), torch.arange(-r[1], r[1] + 1), torch.arange(0, r[2] + 1),
+            torch.arange(-r[3], r[3] + 1)]
+    return torch.cartesian_prod(*axes).to(device)
+
+
+@torch.no_grad()
+def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Refit the tilted backs of programs not drawing their target exactly.
+
+    A tilted back's layers shift by ``round(tilt * k / t)``: its tilt, height and
+    bottom face have to change together (and the back support under it with the
+    bottom face), which one-voxel edits cannot do without passing through worse
+    drawings.  For every plain Back statement of such a shape, every edit of a small
+    grid (``C.BACK_REFIT``: bottom and top face, tilt, a1 start) is scored at once,
+    the back drawn alone over the rest of the program; the best is kept when it
+    raises the IoU with the target.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N, K = target.shape[-1], blocks.shape[1]
+    target = target.bool()
+    blocks = blocks.clone()
+    # plain backs only: a loop's copies would move together
+    backs = (blocks[:, :, 0, 0] == C.ID_BACK) & (blocks[:, :, 1, 0] == C.ID_VACANT)
+    if not bool(backs.any()):
+        return blocks
+    drawn = execute(blocks, size=N)
+    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    grid = _back_grid(blocks.device)
+    dh, dt, tilt, ds = grid.unbind(1)
+    dhs = torch.arange(-C.BACK_REFIT[0], C.BACK_REFIT[0] + 1, device=blocks.device)
+    # only backs next to a wrong voxel: a back drawn right is not what is wrong
+    wrong = (drawn ^ target) & (cur < 1)[:, None, None, None]
+    b, k = (backs & wrong.flatten(1).any(1)[:, None]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    near = _dilate(wrong[b], C.POLISH_REACH)
+    alone = execute(blocks[b, k][:, None], size=N)
+    keep = (alone & near).flatten(1).any(1)
+    for b, k in zip(b[keep].tolist(), k[keep].tolist()):
+        rows = blocks[b].view(-1, C.ROW_WIDTH)
+        i = k * C.NUM_STEPS
+        under = _stacked(rows[None])[0, i].nonzero(as_tuple=True)[0]  # parts the back stands on
+        # the rest of the program, once per bottom-face move (the parts under follow it)
+        rest = rows[None].repeat(len(dhs), 1, 1)
+        rest[:, i] = 0
+        rest[:, under, 4] += dhs[:, None]
+        rest_drawn = execute(rest.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), size=N)
+        back = rows[i].repeat(len(grid), 1)
+        back[:, 1] += dh
+        back[:, 4] += dt - dh
+        back[:, 7] = tilt
+        back[:, 2] += ds
+        back[:, 1:] = back[:, 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+        occ = execute(torch.nn.functional.pad(back[:, None, None], (0, 0, 0, C.NUM_STEPS - 1)), size=N)
+        r = dh + C.BACK_REFIT[0]  # which rest each edit draws over
+        t, rd = target[b], rest_drawn
+        gain = count_true(occ & (t & ~rd)[r]).float()
+        extra = count_true(occ & ~(t | rd)[r]).float()
+        base_i, base_u = count_true(rd & t).float(), count_true(rd | t).float()
+        score = (base_i[r] + gain) / (base_u[r] + extra).clamp(min=1)
+        score = torch.where(back[:, 4] >= 1, score, -1.0)
+        best = int(score.argmax())
+        if float(score[best]) > float(cur[b]) + 1e-7:
+            new = rest[r[best]].clone()
+            new[i] = back[best]
+            blocks[b] = new.view(K, C.NUM_STEPS, C.ROW_WIDTH)
+            cur[b] = score[best]
+    return blocks
+
+
 @torch.no_grad()
 def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                       drawn: torch.Tensor | None = None) -> torch.Tensor:
@@ -396,24 +501,61 @@ def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
 @torch.no_grad()
 def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Pull back the +a1 ends of arm bars that run hidden into a back (``r1 - 1``),
-    keeping the drawing: template arm bars end where they meet the back
-    (``C.SETTLE_END_IDS`` in ``C.SETTLE_END_IN``; bars between legs run through the
-    legs, and stay).  (B, K, 3, 8) -> same."""
-    return _move_hidden_faces(blocks, ids=C.SETTLE_END_IDS, face="end", coverers=C.SETTLE_END_IN,
-                              size=size, rounds=rounds, drawn=drawn)[0]
+    """Pull back the +a1 ends of arm bars and arm panels that run hidden into a back,
+    keeping the drawing: a bar ``[s, s + r1)`` by ``r1 - 1`` (``C.SETTLE_END_IDS``),
+    a panel centred on a1 by ``(a1 - 1, r1 - 1)``, its -a1 end kept
+    (``C.SETTLE_CENTRED_END_IDS``), while ``C.SETTLE_END_IN`` parts hide the end (bars
+    between legs run through the legs, and stay).  (B, K, 3, 8) -> same."""
+    for ids, face in ((C.SETTLE_END_IDS, "end"), (C.SETTLE_CENTRED_END_IDS, "centred_end")):
+        blocks, drawn = _move_hidden_faces(blocks, ids=ids, face=face, coverers=C.SETTLE_END_IN,
+                                           size=size, rounds=rounds, drawn=drawn)
+    return blocks
 
 
-_FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),)}
-"""The edit moving a face one voxel in: (row column, delta) pairs; t is column 4, r1 column 5."""
-_FACE_SIZE = {"top": 4, "bottom": 4, "end": 5}
+@torch.no_grad()
+def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                             drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a centred rectangle whose longer sides other parts hide as the square of
+    its shorter radius (:data:`C.SQUARE_OF_RECTANGLE`), keeping the drawing: a club
+    chair's seat reaching into the arm panels that run up beside it is the square seat
+    between them.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    b, r = _id_mask(rows[..., 0], C.SQUARE_OF_RECTANGLE).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
+    for rect, square in C.SQUARE_OF_RECTANGLE.items():
+        table[rect] = square
+    cand = rows[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, r, 0] = table[cand[n, r, 0]]
+    cand[n, r, 5] = torch.minimum(cand[n, r, 5], cand[n, r, 6])
+    cand[n, r, 6] = 0
+    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+    same = _draws_as(cand, drawn[b], size=size)
+    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))  # one per shape and pass
+    won = (first < len(b)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[first[won]]
+    return blocks
+
+
+_FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),),
+               "centred_end": ((2, -1), (5, -1))}
+"""The edit moving a face in (one voxel; a centred part's +a1 end two): (row column,
+delta) pairs; h is column 1, a1 column 2, t column 4, r1 column 5."""
+_FACE_SIZE = {"top": 4, "bottom": 4, "end": 5, "centred_end": 5}
 
 
 def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int, drawn=None):
-    """Move the top (``t - 1``), bottom (``h + 1, t - 1``) or +a1 end (``r1 - 1``)
-    faces of the parts ``ids`` in while the drawing stays the same; only faces that a
-    part of ``coverers`` (None: any) may hide are tried.  Returns the programs and
-    their drawing."""
+    """Move the top (``t - 1``), bottom (``h + 1, t - 1``), +a1 end (``r1 - 1``) or a
+    centred part's +a1 end (``a1 - 1, r1 - 1``) faces of the parts ``ids`` in while the
+    drawing stays the same; only faces that a part of ``coverers`` (None: any) may hide
+    are tried.  Returns the programs and their drawing."""
     from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
@@ -446,7 +588,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     try_ = table(ids) & (rows[..., col] > 1)
     drawn = execute(blocks, size=size) if drawn is None else drawn
     for _ in range(rounds):
-        if face == "end":  # the a1 extent of a tilted back changes with height: any back may hide an end
+        if face in ("end", "centred_end"):  # the a1 extent of a tilted back changes with height: any back may hide an end
             ok = try_ & draws.any(1, keepdim=True)
         else:
             layer = (rows[..., 1] + (0 if face == "bottom" else rows[..., 4] - 1))[:, :, None]
@@ -551,7 +693,7 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
 
 @torch.no_grad()
 def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
-                       rounds: int = C.SETTLE_ROUNDS) -> torch.Tensor:
+                       rounds: int = C.SETTLE_ROUNDS, drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Move the face two stacked parts share down while the drawing stays the same.
 
     A support standing on a base of its own footprint draws the same column wherever
@@ -559,14 +701,15 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     from a 1-voxel base under a 7-voxel one.  Of those programs this picks the one
     with the lower part thinnest (``t = 1``).  Each round tries, per shape,
     ``(h_i - 1, t_i + 1, t_j - 1)`` for every part ``i`` standing on a part ``j`` with
-    ``t_j > 1`` and keeps the first after which the two draw the same by themselves:
-    footprints that match only with a third part's help (a top over a cabinet's
-    panels) keep their face.
+    ``t_j > 1`` and keeps the first after which the program draws the same: where the
+    footprints differ, other parts may hide the difference (a seat over a support
+    between two side panels).
 
     Args:
         blocks: (B, K, 3, 8) int64 programs.
         size: N of the grid the drawings are compared on.
         rounds: at most this many voxels a face moves.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
 
     Returns:
         (B, K, 3, 8) int64.
@@ -576,6 +719,7 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     B, K = blocks.shape[:2]
     dev = blocks.device
     blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
     todo = torch.arange(B, device=dev)
     for _ in range(rounds):
         rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
@@ -588,10 +732,7 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         cand[n, i, 4] += 1
         cand[n, j, 4] -= 1
         cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-        blk = torch.arange(K, device=dev)[None, :]
-        pair = ((blk == i[:, None] // C.NUM_STEPS) | (blk == j[:, None] // C.NUM_STEPS))[:, :, None, None]
-        old = execute(rows[s].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH) * pair, size=size)
-        same = _draws_as(cand * pair, old, size=size)
+        same = _draws_as(cand, drawn[todo[s]], size=size)
         if not bool(same.any()):
             break
         first = first_best(same.float(), s, torch.zeros(len(todo), device=dev))  # the first that draws the same
@@ -599,6 +740,183 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         blocks[todo[won]] = cand[first[won]]
         todo = todo[won]
     return blocks
+
+
+_BOXES = C.CORNER_CUBOIDS | C.CENTRED_RECTANGLES | C.CENTRED_SQUARES | C.DISCS | {C.ID_SIDEBOARD, C.ID_BACK}
+"""Parts drawn as boxes (a disc in its square, a back when untilted): those
+:func:`merge_stacked_parts` may merge."""
+
+
+@torch.no_grad()
+def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                        drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write two stacked parts that draw as one part as that one part, keeping the drawing.
+
+    A support on a base of its own footprint, once :func:`lower_shared_faces` has
+    thinned the base to one layer, still draws what the support alone would draw
+    reaching one layer lower.  For every part ``i`` standing on a part ``j`` in blocks of
+    the same loops, the program with ``j`` dropped and ``i`` reaching down over it, and
+    the one with ``i`` dropped and ``j`` reaching up over it, are tried; of those
+    drawing the same, the one keeping the part of lower statement ID (on a tie, the
+    lower part) wins.  Repeats while a shape changes.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute, row_bounds
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    todo = torch.arange(B, device=dev)
+    steps = torch.arange(C.NUM_STEPS, device=dev)
+    for _ in range(K):
+        sub = blocks[todo]
+        rows = sub.view(len(todo), -1, C.ROW_WIDTH)
+        s, i, j = _stacked(rows).nonzero(as_tuple=True)
+        ki, kj, step = i // C.NUM_STEPS, j // C.NUM_STEPS, i % C.NUM_STEPS
+        # the same loops around both: equal header rows before equal body steps
+        head = ((sub[s, ki] == sub[s, kj]).all(-1) | (steps[None, :] >= step[:, None])).all(1)
+        ok = (ki != kj) & (step == j % C.NUM_STEPS) & head
+        s, i, j, ki, kj = s[ok], i[ok], j[ok], ki[ok], kj[ok]
+        # only boxes within a voxel of each other's footprint can draw as one (a third
+        # part may hide a one-voxel difference): the rest are not executed
+        ri, rj = rows[s, i], rows[s, j]
+        boxy = _id_mask(ri[:, 0], _BOXES) & _id_mask(rj[:, 0], _BOXES) & (ri[:, 7] == 0) & (rj[:, 7] == 0)
+        near = ((row_bounds(ri) - row_bounds(rj))[:, [1, 2, 4, 5]].abs() <= 1).all(1)
+        ok = boxy & near
+        s, i, j, ki, kj = s[ok], i[ok], j[ok], ki[ok], kj[ok]
+        if not len(s):
+            break
+        n = torch.arange(len(s), device=dev)
+        down = rows[s].clone()  # j dropped, i reaching down over it
+        down[n, i, 1] -= rows[s, j, 4]
+        down[n, i, 4] += rows[s, j, 4]
+        up = rows[s].clone()  # i dropped, j reaching up over it
+        up[n, j, 4] += rows[s, i, 4]
+        shape4 = (-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+        cand = torch.stack([_without(down.view(shape4), n, kj), _without(up.view(shape4), n, ki)], 1)
+        cand = cand.view(-1, *shape4[1:])
+        owner = s.repeat_interleave(2)
+        same = _draws_as(cand, drawn[todo[owner]], size=size)
+        if not bool(same.any()):
+            break
+        idi, idj = rows[s, i, 0], rows[s, j, 0]
+        prefer = torch.stack([idi < idj, idj <= idi], 1).flatten()
+        first = first_best(same.float() * (1 + prefer.float()), owner, torch.zeros(len(todo), device=dev))
+        won = (first < len(cand)).nonzero(as_tuple=True)[0]
+        blocks[todo[won]] = cand[first[won]]
+        todo = todo[won]
+    return blocks
+
+
+@torch.no_grad()
+def grid_rear_posts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                    drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write rear legs that run up as back posts, beside a back as wide as the gap
+    between them, as the 2 x 2 grid of legs under a back as wide as the legs, keeping
+    the drawing: where the posts are as thick as the back and end where it ends, the two
+    chairs are the same voxels.
+
+    For two loops ``[T, Leg]`` of one translation whose legs differ only in a1 and
+    height, and a plain Back statement, the program with one grid block (the shorter
+    legs, stepped along a1 to the other loop's) in place of the first loop, the second
+    loop dropped, and the back widened to the legs' outer faces along a2 is tried; the
+    first that draws the same is kept.  (B, K, 3, 8) -> same.
+    """
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    tok = blocks[..., 0]
+    loops = (tok[:, :, 0] == C.ID_TRANSLATE) & (tok[:, :, 1] == C.ID_LEG_CUBOID) & (tok[:, :, 2] == C.ID_VACANT)
+    backs = (tok[:, :, 0] == C.ID_BACK) & (tok[:, :, 1] == C.ID_VACANT)
+    shapes = ((loops.sum(1) >= 2) & backs.any(1)).nonzero(as_tuple=True)[0]
+    if not len(shapes):
+        return blocks
+    drawn = execute(blocks[shapes], size=size) if drawn is None else drawn[shapes]
+    cands, owner = [], []
+    same_but = torch.tensor([1, 1, 0, 1, 0, 1, 1, 1], dtype=torch.bool)  # a1 and t may differ
+    for q, b in enumerate(shapes.tolist()):
+        prog = blocks[b]
+        ks = loops[b].nonzero(as_tuple=True)[0].tolist()
+        for x, f in enumerate(ks):
+            for r in ks[x + 1:]:
+                lf, lr = prog[f, 1], prog[r, 1]
+                if not torch.equal(prog[f, 0], prog[r, 0]) or not torch.equal(lf[same_but], lr[same_but]):
+                    continue
+                if lf[2] == lr[2]:
+                    continue
+                leg = (lf if lf[4] <= lr[4] else lr).clone()
+                leg[2] = min(lf[2], lr[2])
+                step = abs(int(lf[2]) - int(lr[2]))
+                du = int(prog[f, 0, 4])
+                for kb in backs[b].nonzero(as_tuple=True)[0].tolist():
+                    c = prog.clone()
+                    c[f] = torch.stack([torch.tensor([C.ID_TRANSLATE, 2, 0, step, 0, 0, 0, 0]), prog[f, 0], leg])
+                    c[kb, 0, 3], c[kb, 0, 6] = leg[3], du + leg[6]  # the back out to the legs' outer faces
+                    cands.append(_without(c[None], torch.zeros(1, dtype=torch.long), torch.tensor([r]))[0])
+                    owner.append(q)
+    if not cands:
+        return blocks
+    cand = torch.stack(cands).to(blocks.device)
+    own = torch.tensor(owner, device=blocks.device)
+    ok = _draws_as(cand, drawn[own], size=size)
+    first = first_best(ok.float(), own, torch.zeros(len(shapes), device=blocks.device))
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[shapes[won]] = cand[first[won]]
+    return blocks
+
+
+@torch.no_grad()
+def square_discs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                 drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a disc whose rim other parts hide (a circle base between side panels) as
+    the square of its arguments, keeping the drawing: no input tells the two apart.
+    (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    b, r = _id_mask(rows[..., 0], C.SQUARE_OF_DISC).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
+    for disc, square in C.SQUARE_OF_DISC.items():
+        table[disc] = square
+    cand = rows[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, r, 0] = table[cand[n, r, 0]]
+    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+    same = _draws_as(cand, drawn[b], size=size)
+    # the first disc per shape: two discs may hide each other's rims (settling's next
+    # pass takes the others)
+    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))
+    won = (first < len(b)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[first[won]]
+    return blocks
+
+
+def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
+    """Remove translation loops of one copy (they draw their body once, where it is):
+    ``[T(1), P, 0]`` is ``[P, 0, 0]``, ``[T, T(1), P]`` is ``[T, P, 0]``.
+    (B, K, 3, 8) -> same."""
+    one = (blocks[..., 0] == C.ID_TRANSLATE) & (blocks[..., 1] == 1)  # (B, K, 3)
+    if not bool(one.any()):
+        return blocks.clone()
+    pos = torch.arange(C.NUM_STEPS, device=blocks.device)
+    order = (one.long() * C.NUM_STEPS + pos).argsort(-1)  # the other rows first, in order
+    out = blocks.gather(2, order[..., None].expand_as(blocks)).clone()
+    out[pos >= C.NUM_STEPS - one.sum(-1, keepdim=True)] = 0
+    return out
 
 
 def _rotation_key(rows: torch.Tensor) -> torch.Tensor:
@@ -659,8 +977,9 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.T
     template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
     inference ends with, so that programs drawing the same voxels compare equal where
     no input could tell them apart.  :func:`drop_hidden_blocks`,
-    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`retract_hidden_ends`,
-    :func:`lower_shared_faces`, :func:`start_rotations_first`.  (B, K, 3, 8) -> same."""
+    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`square_hidden_rectangles`,
+    :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`, :func:`grid_rear_posts`, :func:`square_discs`,
+    :func:`unwrap_single_loops`, :func:`start_rotations_first`.  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
     blocks = blocks.clone()
@@ -671,9 +990,15 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.T
         b, d = drop_hidden_blocks(before, size=size), drawn[todo]
         b = lower_hidden_tops(b, size=size, drawn=d)
         b = raise_hidden_bottoms(b, size=size, drawn=d)
+        # after bottoms rise: panels starting inside a seat stand on it, and a seat's
+        # sides are square only where what stands beside it hides them
+        b = square_hidden_rectangles(b, size=size, drawn=d)
         b = retract_hidden_ends(b, size=size, drawn=d)
-        b = lower_shared_faces(b, size=size)
-        b = start_rotations_first(b, size=size)
+        b = lower_shared_faces(b, size=size, drawn=d)
+        b = merge_stacked_parts(b, size=size, drawn=d)
+        b = grid_rear_posts(b, size=size, drawn=d)
+        b = square_discs(b, size=size, drawn=d)
+        b = start_rotations_first(unwrap_single_loops(b), size=size)
         blocks[todo] = b
         todo = todo[(b != before).flatten(1).any(1)]
         if not len(todo):

@@ -291,6 +291,13 @@ def _bounds(rows: torch.Tensor, tab: dict) -> torch.Tensor:
     return b + rows[:, 5, None] * c[:, 0] + rows[:, 6, None] * c[:, 1] + c[:, 2]
 
 
+def row_bounds(rows: torch.Tensor) -> torch.Tensor:
+    """(R, 8) rows -> (R, 6) int64 ``[lo0, lo1, lo2, hi0, hi1, hi2]`` in reference units:
+    the box of a box-like row, a disc's enclosing square, an untilted back's box.  Only
+    meaningful for those rows (a tilted back's a1 shifts per layer; segments are not boxes)."""
+    return _bounds(rows, _tables(rows.device))
+
+
 def _voxel_bounds(bounds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """Reference-unit bounds (..., 2k) as [lo..., hi...] -> voxel index bounds in [0, N]:
     voxel i is in [lo, hi) exactly when lo <= x[i] < hi; hi is raised to lo when below."""

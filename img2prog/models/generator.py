@@ -163,7 +163,7 @@ class ProgramGenerator(nn.Module):
     # -- inference
     @torch.no_grad()
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
-              polish: int = 0, retry: int = 0, settle: bool = True,
+              polish: int = 0, retry: int = 0, settle: bool = True, refit: bool = True,
               force: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
@@ -189,6 +189,10 @@ class ProgramGenerator(nn.Module):
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.
+            refit: with ``polish``, the tilted backs of shapes still not drawn
+                exactly are refitted (:func:`img2prog.executor.refine.refit_backs`)
+                and polished again (a retry's decodings are not: it keeps the
+                search affordable).
             force: (B, K) int64 first tokens to decode block k with (-1: the
                 network's choice).
 
@@ -198,7 +202,7 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs
+        from img2prog.executor.refine import polish_programs, refine_blocks, refit_backs, settle_programs
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -270,6 +274,12 @@ class ProgramGenerator(nn.Module):
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
         if retry:
             blocks = self._retry(target, blocks, margin, second, retry=retry, refine=refine, polish=polish)
+        if polish and refit:  # the tilted backs no edit so far could fix
+            tgt = target[:, 0] > 0.5
+            fit = refit_backs(tgt, blocks)
+            moved = (fit != blocks).flatten(1).any(1).nonzero(as_tuple=True)[0]
+            if len(moved):
+                blocks[moved] = polish_programs(tgt[moved], fit[moved], rounds=polish)
         if settle:
             blocks = settle_programs(blocks, size=N)
         out = {"blocks": blocks}
@@ -294,7 +304,7 @@ class ProgramGenerator(nn.Module):
         shape, k = shape[ok], k[ok]
         force = torch.full((len(shape), margin.shape[1]), -1, dtype=torch.long, device=blocks.device)
         force[torch.arange(len(shape), device=blocks.device), k] = second[shape, k]
-        alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, force=force)["blocks"]
+        alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False, force=force)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
         first = first_best(sc, shape, cur)
         won = (first < len(sc)).nonzero(as_tuple=True)[0]

@@ -3,9 +3,11 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, lower_shared_faces, polish_programs,
-                                      raise_hidden_bottoms, refine_blocks, retract_hidden_ends, settle_programs,
-                                      start_rotations_first)
+from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, lower_shared_faces, merge_stacked_parts,
+                                      grid_rear_posts, polish_programs, raise_hidden_bottoms, refine_blocks, refit_backs,
+                                      retract_hidden_ends, settle_programs, square_discs, square_hidden_rectangles,
+                                      start_rotations_first,
+                                      unwrap_single_loops)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -135,7 +137,8 @@ def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
 
 def _slow_moves(rows):
     """The edits of one program, by plain loops (the order polish_programs uses):
-    arguments, bottom faces, shared faces, start faces, then the faces of loop copies."""
+    arguments, bottom faces, shared faces, start faces, the faces of loop copies, then
+    discs and squares swapped."""
     ext = set(range(1, C.ID_LINE)) | {C.ID_BACK_SUPPORT}
     out = []
     for d in (-1, 1):
@@ -158,6 +161,11 @@ def _slow_moves(rows):
                         found.append((3 * k + step, body))
                 out += [[(body, a + 3, d), (loop, a + 1, -d)] for loop, body in found]
                 out += [[(body, a, -d), (body, a + 3, d), (loop, a + 1, d)] for loop, body in found]
+    partner = {}
+    for disc, square in C.SQUARE_OF_DISC.items():
+        partner[disc], partner[square] = square, disc
+    for d in (0, -1, 1):  # argument -1: the statement ID
+        out += [[(r, -1, partner[row[0]] - row[0]), (r, 4, d)] for r, row in enumerate(rows) if row[0] in partner]
     return out
 
 
@@ -316,6 +324,19 @@ def test_bar_ends_hidden_in_a_back_are_pulled_back():
     assert torch.equal(retract_hidden_ends(legged), legged)
 
 
+def test_panel_ends_hidden_in_a_back_are_pulled_back_two_at_a_time():
+    # a side panel centred on a1 ([a1 - r1, a1 + r1)) keeps its -a1 end: its +a1 end moves by two
+    back = [C.ID_BACK, 0, 5, -5, 10, 4, 10, 0]  # a1 [5, 9)
+    truth = one(back, [C.ID_SIDEBOARD, 2, 0, -5, 3, 6, 1, 0])  # [-6, 6): one voxel into the back
+    long = one(back, [C.ID_SIDEBOARD, 2, 1, -5, 3, 7, 1, 0])  # [-6, 8)
+    assert torch.equal(execute(long), execute(truth))
+    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), truth)
+    # without a back to hide it the end is seen, and stays
+    bare = long.clone()
+    bare[0, 0] = 0
+    assert torch.equal(retract_hidden_ends(bare), bare)
+
+
 def test_a_face_two_parts_of_one_footprint_share_goes_down():
     # a support on a base of its own footprint: no drawing shows where one ends
     def stand(base_t):
@@ -328,6 +349,99 @@ def test_a_face_two_parts_of_one_footprint_share_goes_down():
     narrow = stand(3)
     narrow[0, 1, 0, 5] = 2
     assert torch.equal(lower_shared_faces(narrow), narrow) and torch.equal(settle_programs(narrow), narrow)
+
+
+def test_stacked_parts_that_draw_as_one_become_one():
+    # the support on a base of its own footprint is the support reaching the floor
+    # (of the two, the part of lower statement ID stays: Support 6 before Base 8)
+    stand = one([C.ID_BASE_CIRCLE, -16, 0, 0, 1, 5, 0, 0], [C.ID_SUPPORT_CYLINDER, -15, 0, 0, 11, 5, 0, 0])
+    post = one([C.ID_SUPPORT_CYLINDER, -16, 0, 0, 12, 5, 0, 0])
+    assert torch.equal(execute(stand), execute(post))
+    assert torch.equal(merge_stacked_parts(stand), post) and torch.equal(settle_programs(stand), post)
+    # under a part of higher ID the lower part reaches up instead: panels under bars
+    def panels(*rows):
+        b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+        for k, r in enumerate(rows):
+            b[0, k, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0])
+            b[0, k, 1] = torch.tensor(r)
+        return b
+    two = panels([C.ID_SIDEBOARD, -16, 0, -10, 1, 7, 2, 0], [C.ID_HORIZONTAL_BAR, -15, -7, -10, 5, 14, 2, 0])
+    tall = panels([C.ID_SIDEBOARD, -16, 0, -10, 6, 7, 2, 0])
+    assert torch.equal(execute(two), execute(tall)) and torch.equal(settle_programs(two), tall)
+    # parts drawing more than either could alone stay, as do parts in different loops
+    wide = stand.clone()
+    wide[0, 0, 0, 5] = 7
+    assert torch.equal(merge_stacked_parts(wide), wide)
+    looped = panels([C.ID_SIDEBOARD, -16, 0, -10, 1, 7, 2, 0])
+    looped[0, 1, 0] = torch.tensor([C.ID_HORIZONTAL_BAR, -15, -7, -10, 5, 14, 2, 0])
+    assert torch.equal(merge_stacked_parts(looped), looped)
+
+
+def test_rear_posts_beside_a_back_become_a_leg_grid_under_a_full_back():
+    seat = [C.ID_TOP_RECTANGLE, -3, 0, 0, 2, 9, 10, 0]
+    pair = [C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0]
+    posts = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    posts[0, 0, 0] = torch.tensor(seat)
+    posts[0, 1, :2] = torch.tensor([pair, [C.ID_LEG_CUBOID, -12, -8, -10, 9, 1, 2, 0]])  # front legs
+    posts[0, 2, :2] = torch.tensor([pair, [C.ID_LEG_CUBOID, -12, 7, -10, 25, 1, 2, 0]])  # rear legs up to the top
+    posts[0, 3, 0] = torch.tensor([C.ID_BACK, -1, 7, -8, 14, 1, 16, 0])  # between them
+    grid = torch.zeros_like(posts)
+    grid[0, 0, 0] = torch.tensor(seat)
+    grid[0, 1] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 15, 0, 0, 0, 0], pair, [C.ID_LEG_CUBOID, -12, -8, -10, 9, 1, 2, 0]])
+    grid[0, 2, 0] = torch.tensor([C.ID_BACK, -1, 7, -10, 14, 1, 20, 0])
+    assert torch.equal(execute(posts), execute(grid))
+    assert torch.equal(grid_rear_posts(posts), grid) and torch.equal(settle_programs(posts), grid)
+    # posts that show below the back (a gap over the seat) stay posts
+    gap = posts.clone()
+    gap[0, 3, 0, 1], gap[0, 3, 0, 4] = 1, 12
+    assert torch.equal(grid_rear_posts(gap), gap)
+
+
+def test_discs_with_hidden_rims_are_written_as_squares():
+    from img2prog.executor.symbolic import execute as run_rows
+
+    disc = [C.ID_BASE_CIRCLE, -16, 0, 0, 2, 3, 0, 0]
+    square = [C.ID_BASE_SQUARE, -16, 0, 0, 2, 3, 0, 0]
+    rim = run_rows(one(square))[0] & ~run_rows(one(disc))[0]  # what the square draws beyond the disc
+    cols = rim.any(0).nonzero().tolist()
+    assert 0 < len(cols) <= 9
+    # cover the rim with legs: the disc then draws as the square
+    legs = [[C.ID_LEG_CUBOID, -16, a - C.CENTER, b - C.CENTER, 2, 1, 1, 0] for a, b in cols]
+    hidden = one(disc, *legs)
+    assert torch.equal(square_discs(hidden), one(square, *legs))
+    assert torch.equal(settle_programs(hidden)[0, 0, 0], torch.tensor(square))
+    assert torch.equal(square_discs(one(disc)), one(disc))  # a rim seen stays round
+
+
+def test_rectangles_with_hidden_long_sides_are_written_as_squares():
+    # a seat 2 x 8 wider along a2 than along a1, between panels from the floor that hide the difference
+    panels = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    panels[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 14, 0, 0, 0], [C.ID_SIDEBOARD, -16, 0, -8, 14, 7, 2, 0]])
+    seat = panels.clone()
+    seat[0, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, -6, 0, 0, 2, 6, 8, 0])
+    square = panels.clone()
+    square[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -6, 0, 0, 2, 6, 0, 0])
+    assert torch.equal(execute(seat), execute(square))
+    assert torch.equal(square_hidden_rectangles(seat), square) and torch.equal(settle_programs(seat), square)
+    alone = seat.clone()
+    alone[0, 1] = 0
+    assert torch.equal(square_hidden_rectangles(alone), alone)  # its sides seen: it stays
+
+
+def test_loops_of_one_copy_are_unwrapped():
+    body = [C.ID_CHAIR_BEAM, -2, -10, -10, 4, 2, 2, 0]
+    loop = [C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0]
+    single = [C.ID_TRANSLATE, 1, 0, 17, 0, 0, 0, 0]
+    b = torch.zeros(3, 10, 3, 8, dtype=torch.long)
+    b[0, 0, :3] = torch.tensor([single, loop, body])
+    b[1, 0, :3] = torch.tensor([loop, single, body])
+    b[2, 0, :2] = torch.tensor([single, body])
+    want = torch.zeros_like(b)
+    want[:2, 0, :2] = torch.tensor([loop, body])
+    want[2, 0, 0] = torch.tensor(body)
+    got = unwrap_single_loops(b)
+    assert torch.equal(got, want) and torch.equal(execute(got), execute(b))
+    assert torch.equal(settle_programs(b), want)
 
 
 def star(n, end):
@@ -356,3 +470,22 @@ def test_rotations_start_at_their_least_angle():
     broken = star(4, (-8, 0))
     broken[0, 0, 2, 0] = C.ID_LEG_CUBOID  # [R, P, P] is no block: it draws nothing, and stays
     assert torch.equal(start_rotations_first(broken), broken)
+
+
+def test_refit_backs_finds_a_tilted_back_no_single_edit_reaches():
+    seat = [C.ID_TOP_SQUARE, -6, 0, 0, 2, 8, 0, 0]
+    support = [C.ID_BACK_SUPPORT, -4, 6, -2, 3, 2, 4, 0]
+    truth = one(seat, support, [C.ID_BACK, -1, 6, -8, 12, 2, 16, 3])
+    target = execute(truth)
+    off = one(seat, [*support[:4], 5, *support[5:]], [C.ID_BACK, 1, 7, -8, 10, 2, 16, 1])  # 2 up, tilt 1
+    assert float(iou_batch(target, execute(polish_programs(target, off, rounds=8)))[0]) < 1
+    fit = refit_backs(target, off)
+    assert float(iou_batch(target, execute(fit))[0]) == 1.0
+    assert torch.equal(refit_backs(target, truth), truth)  # drawn exactly: left alone
+
+
+def test_polish_swaps_a_disc_and_a_square():
+    truth = one([C.ID_BASE_CIRCLE, -16, 0, 0, 1, 9, 0, 0], [C.ID_SUPPORT_CYLINDER, -15, 0, 0, 10, 2, 0, 0])
+    wrong = truth.clone()
+    wrong[0, 0, 0, 0], wrong[0, 0, 0, 5] = C.ID_BASE_SQUARE, 8  # a square base one voxel smaller
+    assert torch.equal(polish_programs(execute(truth), wrong, rounds=1), truth)
