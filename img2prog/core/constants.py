@@ -140,11 +140,11 @@ SETTLE_ROUNDS: int = 16
 SETTLE_PASSES: int = 3
 """Settling repeats its steps on the programs the last pass changed, at most this often
 (one step can bare a move for an earlier one)."""
-SETTLE_END_IDS = frozenset({ID_HORIZONTAL_BAR})
 SETTLE_CENTRED_END_IDS = frozenset({ID_SIDEBOARD})
 SETTLE_END_IN = frozenset({ID_BACK})
-"""Bars (a corner and a span along a1) and panels (centred on a1) whose +a1 ends,
-hidden in a back, settling pulls back (:func:`img2prog.executor.refine.retract_hidden_ends`)."""
+"""Panels (centred on a1) whose +a1 ends, hidden in a back, settling pulls back
+(:func:`img2prog.executor.refine.retract_hidden_ends`; the side faces of corner cuboids
+move in wherever hidden)."""
 
 DISC_RADIUS_SCALE: float = 1.01
 """A disc holds the voxels whose centre lies within 1.01 r of its centre."""

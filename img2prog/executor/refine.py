@@ -228,6 +228,16 @@ def first_best(score: torch.Tensor, group: torch.Tensor, current: torch.Tensor, 
     return torch.full_like(current, len(score), dtype=torch.long).scatter_reduce(0, group[hit], idx[hit], "amin")
 
 
+def _words(mask: torch.Tensor) -> torch.Tensor:
+    """(B, N, N, N) or (..., V) bool -> (B, V / 8) or (..., V / 8) int64 words of its
+    bytes: ``&`` and ``|`` on them are those of the masks, with eight times fewer
+    operations on CPU (bytes stay bytes where V is not a multiple of 8)."""
+    if mask.dim() == 4:
+        mask = mask.reshape(mask.shape[0], -1)
+    mask = mask.contiguous()
+    return mask.view(torch.int64) if mask.shape[-1] % 8 == 0 else mask.view(torch.uint8)
+
+
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
     """(B, N, N, N) bool -> the voxels within ``r`` steps along each axis (a cube of
     side 2r + 1) of a true one; shifted ORs (40x faster than max_pool3d on CPU, measured
@@ -323,11 +333,27 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     target = target.bool()
     blocks = blocks.clone()
 
+    words = _words(target)
+
     def iou(progs: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:  # programs vs target[shape]
         out = torch.empty(len(progs), device=progs.device)
         for s in range(0, len(progs), chunk):
-            occ, t = execute(progs[s:s + chunk], size=N), target[shape[s:s + chunk]]
+            occ, t = _words(execute(progs[s:s + chunk], size=N)), words[shape[s:s + chunk]]
             out[s:s + chunk] = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+        return out
+
+    def over_rest(one_block, rest, l, k, live) -> torch.Tensor:
+        """IoU of block ``one_block[q]`` (Q, 3, 8) (None: nothing) drawn over
+        ``rest[l[q], k[q]]`` with target[live[l[q]]]."""
+        out = torch.empty(len(l), device=rest.device)
+        flat = rest.view(-1, rest.shape[-1])
+        for s in range(0, len(l), chunk):
+            # index_select copies whole rows (indexing with two index tensors goes word by word)
+            x = flat.index_select(0, l[s:s + chunk] * rest.shape[1] + k[s:s + chunk])
+            if one_block is not None:
+                x |= _words(execute(one_block[s:s + chunk, None], size=N))
+            t = words.index_select(0, live.index_select(0, l[s:s + chunk]))
+            out[s:s + chunk] = count_true(x & t) / count_true(x | t).clamp(min=1)
         return out
 
     cur = iou(blocks, torch.arange(len(blocks), device=blocks.device))
@@ -363,8 +389,24 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         drops, dl = _drops(blocks[live])
         cand = torch.cat([cand, drops])
         shape = torch.cat([live[mv[:, 0]], live[dl]])
+        # Most edits change one block: that block is drawn alone over the rest of its
+        # program (the other blocks, drawn above), a sixth of the cost of the whole; a
+        # drop draws the rest alone.  Edits of two blocks execute the whole program.
+        flat = each.view(L, K, -1)
+        rest = _words(flat.to(torch.uint8).sum(1, keepdim=True, dtype=torch.uint8) > flat.to(torch.uint8))
+        kb = mv[:, 1] // C.NUM_STEPS
+        one = torch.ones(M, dtype=torch.bool, device=mv.device)
+        for e in (4, 7):
+            one &= (mv[:, e] < 0) | (mv[:, e] // C.NUM_STEPS == kb)
+        raw = torch.empty(len(cand), device=cand.device)
+        o = one.nonzero(as_tuple=True)[0]
+        raw[o] = over_rest(cand[o, kb[o]], rest, mv[o, 0], kb[o], live)
+        w = (~one).nonzero(as_tuple=True)[0]
+        raw[w] = iou(cand[w], shape[w])
+        d = torch.arange(len(dl), device=dl.device)
+        _, kd = (blocks[live][:, :, 0, 0] != C.ID_VACANT).nonzero(as_tuple=True)
+        raw[M + d] = over_rest(None, rest, dl, kd, live)
         # a dropped block wins ties: of two programs drawing as well, the shorter
-        raw = iou(cand, shape)
         sc = raw + torch.cat([torch.zeros(M), torch.full((len(dl),), C.DROP_BONUS)]).to(cand.device)
         first = first_best(sc, shape, cur)
         gain = first[live] < len(cand)
@@ -499,17 +541,35 @@ def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
 
 
 @torch.no_grad()
-def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
+def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Pull back the +a1 ends of arm bars and arm panels that run hidden into a back,
-    keeping the drawing: a bar ``[s, s + r1)`` by ``r1 - 1`` (``C.SETTLE_END_IDS``),
-    a panel centred on a1 by ``(a1 - 1, r1 - 1)``, its -a1 end kept
-    (``C.SETTLE_CENTRED_END_IDS``), while ``C.SETTLE_END_IN`` parts hide the end (bars
-    between legs run through the legs, and stay).  (B, K, 3, 8) -> same."""
-    for ids, face in ((C.SETTLE_END_IDS, "end"), (C.SETTLE_CENTRED_END_IDS, "centred_end")):
-        blocks, drawn = _move_hidden_faces(blocks, ids=ids, face=face, coverers=C.SETTLE_END_IN,
+    """Pull in the side faces of parts that run hidden into other parts, keeping the
+    drawing: a bar ends where the leg or back it meets begins.
+
+    * A part ``[s, s + r)`` along a1 or a2 (``C.CORNER_CUBOIDS``), either end by one:
+      ``(s + 1, r - 1)`` or ``r - 1``; any part may hide it.
+    * An arm panel centred on a1 (``C.SETTLE_CENTRED_END_IDS``), its +a1 end by two
+      ``(a1 - 1, r1 - 1)``, its -a1 end kept, where a back (``C.SETTLE_END_IN``) hides it.
+
+    (B, K, 3, 8) -> same.
+    """
+    for face in ("a1_start", "a1_end", "a2_start", "a2_end"):
+        blocks, drawn = _move_hidden_faces(blocks, ids=C.CORNER_CUBOIDS, face=face, coverers=None,
                                            size=size, rounds=rounds, drawn=drawn)
+    blocks, drawn = _move_hidden_faces(blocks, ids=C.SETTLE_CENTRED_END_IDS, face="centred_end",
+                                       coverers=C.SETTLE_END_IN, size=size, rounds=rounds, drawn=drawn)
     return blocks
+
+
+_FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "a1_start": ((2, 1), (5, -1)),
+               "a1_end": ((5, -1),), "a2_start": ((3, 1), (6, -1)), "a2_end": ((6, -1),),
+               "centred_end": ((2, -1), (5, -1))}
+"""The edit moving a face in (one voxel; a centred part's +a1 end two): (row column,
+delta) pairs; h is column 1, a1 column 2, a2 column 3, t column 4, r1 column 5, r2
+column 6."""
+_FACE_SIZE = {"top": 4, "bottom": 4, "a1_start": 5, "a1_end": 5, "a2_start": 6, "a2_end": 6, "centred_end": 5}
+_SIDEWAYS = ("a1_start", "a1_end", "a2_start", "a2_end", "centred_end")
+"""Faces that move along a1 or a2: any layer of the part may be the hidden one."""
 
 
 @torch.no_grad()
@@ -544,17 +604,64 @@ def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return blocks
 
 
-_FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "end": ((5, -1),),
-               "centred_end": ((2, -1), (5, -1))}
-"""The edit moving a face in (one voxel; a centred part's +a1 end two): (row column,
-delta) pairs; h is column 1, a1 column 2, t column 4, r1 column 5."""
-_FACE_SIZE = {"top": 4, "bottom": 4, "end": 5, "centred_end": 5}
+
+
+_SLABS = {"top": (0, 1, 1), "bottom": (0, 0, 1), "a1_start": (1, 0, 1), "a1_end": (1, 1, 1),
+          "a2_start": (2, 0, 1), "a2_end": (2, 1, 1), "centred_end": (1, 1, 2)}
+"""Per face: (axis, which end: 0 low / 1 high, voxels moved) -- the slab of the part a
+move bares."""
+
+
+def _faces_overlapped(blocks: torch.Tensor, b: torch.Tensor, r: torch.Tensor, face: str, coverers,
+                      size: int) -> torch.Tensor:
+    """Whether the slab a move of ``face`` of row ``r`` (of the flattened K * 3) of
+    program ``b`` would bare overlaps the box of some other drawn part of it (every copy
+    of a loop counted): (n,) bool for (n,) ``b``, ``r``.  A necessary condition for
+    the face to be hidden, by boxes alone; segments count as overlapping everything."""
+    from img2prog.executor.symbolic import unroll_blocks
+
+    axis, end, width = _SLABS[face]
+    v = width * C.GRID_SIZE / size  # reference units of the slab
+    row = blocks.reshape(blocks.shape[0], -1, C.ROW_WIDTH)[b, r]  # (n, 8)
+    rb = _tilted_bounds(row[:, None])[:, 0]  # (n, 6)
+    slab = rb.clone()
+    if end:
+        slab[:, axis] = rb[:, 3 + axis] - v
+    else:
+        slab[:, 3 + axis] = rb[:, axis] + v
+    shapes, inv = b.unique(return_inverse=True)
+    parts = unroll_blocks(blocks[shapes])[inv]  # (n, P, 8): every copy
+    pb = _tilted_bounds(parts)
+    pid = parts[..., 0]
+    real = pid != C.ID_VACANT
+    if coverers is not None:
+        real &= _id_mask(pid, coverers)
+    boxes = _id_mask(pid, _BOXES)
+    loose = (real & ~boxes).any(1)  # a part of no box may hide anything
+    over = ((pb[..., :3] < slab[:, None, 3:]) & (pb[..., 3:] > slab[:, None, :3])).all(-1)
+    itself = (pb == rb[:, None]).all(-1)  # the part's own first copy
+    hit = (over & ~itself & real & boxes).any(1)
+    return hit | loose | ~_id_mask(row[:, 0], _BOXES)
+
+
+def _tilted_bounds(rows: torch.Tensor) -> torch.Tensor:
+    """(B, R, 8) rows -> (B, R, 6) float64 boxes (:func:`row_bounds`), a tilted back's
+    widened along a1 to every layer's shift (``round(tilt * k / t)`` lies between 0 and
+    the tilt)."""
+    from img2prog.executor.symbolic import row_bounds
+
+    B, R = rows.shape[:2]
+    box = row_bounds(rows.reshape(-1, C.ROW_WIDTH)).view(B, R, 6).double()
+    tilt = torch.where(rows[..., 0] == C.ID_BACK, rows[..., 7], 0).double()
+    box[..., 1] += tilt.clamp(max=0)
+    box[..., 4] += tilt.clamp(min=0)
+    return box
 
 
 def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int, drawn=None):
-    """Move the top (``t - 1``), bottom (``h + 1, t - 1``), +a1 end (``r1 - 1``) or a
-    centred part's +a1 end (``a1 - 1, r1 - 1``) faces of the parts ``ids`` in while the
-    drawing stays the same; only faces that a part of ``coverers`` (None: any) may hide
+    """Move the top (``t - 1``), bottom (``h + 1, t - 1``), side (``s + 1, r - 1`` or
+    ``r - 1`` along a1 or a2) or centred part's +a1 end (``a1 - 1, r1 - 1``) faces of the
+    parts ``ids`` in (:data:`_FACE_EDITS`) while the drawing stays the same; only faces that a part of ``coverers`` (None: any) may hide
     are tried.  Returns the programs and their drawing."""
     from img2prog.executor.symbolic import execute
 
@@ -588,7 +695,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     try_ = table(ids) & (rows[..., col] > 1)
     drawn = execute(blocks, size=size) if drawn is None else drawn
     for _ in range(rounds):
-        if face in ("end", "centred_end"):  # the a1 extent of a tilted back changes with height: any back may hide an end
+        if face in _SIDEWAYS:  # the a1 extent of a tilted back changes with height: any back may hide an end
             ok = try_ & draws.any(1, keepdim=True)
         else:
             layer = (rows[..., 1] + (0 if face == "bottom" else rows[..., 4] - 1))[:, :, None]
@@ -596,6 +703,9 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
             inside &= ~torch.eye(R, dtype=torch.bool, device=dev) | looped[:, :, None]
             ok = try_ & (inside.any(2) | (wild & (coverers is None)))
         b, r = ok.nonzero(as_tuple=True)
+        if len(b):  # by boxes first: no execution for a face no other part reaches
+            near = _faces_overlapped(blocks, b, r, face, coverers, size)
+            b, r = b[near], r[near]
         if not len(b):
             break
         cand = rows[b].clone()

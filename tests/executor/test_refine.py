@@ -313,15 +313,21 @@ def test_support_feet_hidden_in_a_base_are_raised():
         assert torch.equal(raise_hidden_bottoms(deep), panel)
 
 
-def test_bar_ends_hidden_in_a_back_are_pulled_back():
+def test_bar_ends_hidden_in_other_parts_are_pulled_back():
     back = [C.ID_BACK, 0, 5, -5, 10, 2, 10, 0]  # a1 [21, 23)
     truth = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 11, 1, 0])  # a1 [10, 21): meets the back
     long = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
     assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), truth)
-    # a bar whose end runs into a leg (bars between legs do) stays, back or no back
-    legged = one([C.ID_BACK, 0, 9, -5, 10, 2, 10, 0], [C.ID_LEG_CUBOID, -16, 4, -6, 21, 2, 2, 0],
-                 [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
-    assert torch.equal(retract_hidden_ends(legged), legged)
+    # a bar running into a leg ends where the leg begins, at either end and along either axis
+    back, leg = [C.ID_BACK, 0, 9, -5, 10, 2, 10, 0], [C.ID_LEG_CUBOID, -16, 4, -6, 21, 2, 2, 0]
+    legged = one(back, leg, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])  # a1 [-6, 6), the leg [4, 6)
+    truth = one(back, leg, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 10, 1, 0])
+    assert torch.equal(execute(legged), execute(truth)) and torch.equal(retract_hidden_ends(legged), truth)
+    across = one(leg, [C.ID_HORIZONTAL_BAR, 4, 4, -9, 1, 1, 6, 0])  # a2 [-9, -3), the leg [-6, -4)
+    assert torch.equal(retract_hidden_ends(across), across)  # it runs on past the leg: seen
+    start = one(leg, [C.ID_HORIZONTAL_BAR, 4, 4, -5, 1, 1, 6, 0])  # a2 [-5, 1) starts inside the leg
+    want = one(leg, [C.ID_HORIZONTAL_BAR, 4, 4, -4, 1, 1, 5, 0])
+    assert torch.equal(execute(start), execute(want)) and torch.equal(retract_hidden_ends(start), want)
 
 
 def test_panel_ends_hidden_in_a_back_are_pulled_back_two_at_a_time():
