@@ -228,14 +228,15 @@ def first_best(score: torch.Tensor, group: torch.Tensor, current: torch.Tensor, 
     return torch.full_like(current, len(score), dtype=torch.long).scatter_reduce(0, group[hit], idx[hit], "amin")
 
 
-def _words(mask: torch.Tensor) -> torch.Tensor:
-    """(B, N, N, N) or (..., V) bool -> (B, V / 8) or (..., V / 8) int64 words of its
-    bytes: ``&`` and ``|`` on them are those of the masks, with eight times fewer
-    operations on CPU (bytes stay bytes where V is not a multiple of 8)."""
-    if mask.dim() == 4:
-        mask = mask.reshape(mask.shape[0], -1)
-    mask = mask.contiguous()
-    return mask.view(torch.int64) if mask.shape[-1] % 8 == 0 else mask.view(torch.uint8)
+def _bits(grids: torch.Tensor, *, packed: bool = False) -> torch.Tensor:
+    """(B, N, N, N) bool grids (or, with ``packed``, their (B, N, N, ceil(N / 8)) uint8
+    bits from ``execute(..., packed=True)``) -> (B, W) words of the bits: ``&`` and
+    ``|`` on them are those of the grids, on 64 voxels at a time; count with
+    :func:`img2prog.metrics.shape.count_bits`."""
+    from img2prog.executor.symbolic import _pack
+
+    x = (grids if packed else _pack(grids, torch.uint8)).reshape(grids.shape[0], -1).contiguous()
+    return x.view(torch.int64) if x.shape[1] % 8 == 0 else x
 
 
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:
@@ -327,19 +328,21 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         (B, K, 3, 8) int64, the polished programs.
     """
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
+    from img2prog.metrics.shape import count_bits
 
     N, K = target.shape[-1], blocks.shape[1]
     target = target.bool()
     blocks = blocks.clone()
 
-    words = _words(target)
+    # scoring works on bit-packed grids: a candidate's drawing is 4 KB, not 32
+    words = _bits(target)
 
     def iou(progs: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:  # programs vs target[shape]
         out = torch.empty(len(progs), device=progs.device)
         for s in range(0, len(progs), chunk):
-            occ, t = _words(execute(progs[s:s + chunk], size=N)), words[shape[s:s + chunk]]
-            out[s:s + chunk] = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+            occ = _bits(execute(progs[s:s + chunk], size=N, packed=True), packed=True)
+            t = words.index_select(0, shape[s:s + chunk])
+            out[s:s + chunk] = count_bits(occ & t) / count_bits(occ | t).clamp(min=1)
         return out
 
     def over_rest(one_block, rest, l, k, live) -> torch.Tensor:
@@ -351,9 +354,9 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
             # index_select copies whole rows (indexing with two index tensors goes word by word)
             x = flat.index_select(0, l[s:s + chunk] * rest.shape[1] + k[s:s + chunk])
             if one_block is not None:
-                x |= _words(execute(one_block[s:s + chunk, None], size=N))
+                x |= _bits(execute(one_block[s:s + chunk, None], size=N, packed=True), packed=True)
             t = words.index_select(0, live.index_select(0, l[s:s + chunk]))
-            out[s:s + chunk] = count_true(x & t) / count_true(x | t).clamp(min=1)
+            out[s:s + chunk] = count_bits(x & t) / count_bits(x | t).clamp(min=1)
         return out
 
     cur = iou(blocks, torch.arange(len(blocks), device=blocks.device))
@@ -368,10 +371,11 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         # one voxel changes voxels next to the part only.  Loop rows move whole
         # copies, so their edits are always tried.
         L = len(live)
-        each = execute(blocks[live].reshape(-1, 1, C.NUM_STEPS, C.ROW_WIDTH), size=N).view(L, K, N, N, N)
+        each = _bits(execute(blocks[live].reshape(-1, 1, C.NUM_STEPS, C.ROW_WIDTH), size=N, packed=True),
+                     packed=True).view(L, K, -1)
         wrong = execute(blocks[live], size=N) ^ target[live]
-        near = _dilate(wrong, C.POLISH_REACH)[:, None]
-        touch = (each & near).flatten(2).any(2)  # (L, K)
+        near = _bits(_dilate(wrong, C.POLISH_REACH))[:, None]
+        touch = (each & near).ne(0).any(2)  # (L, K)
         mv = _moves(blocks[live])
         rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
         keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
@@ -392,8 +396,11 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         # Most edits change one block: that block is drawn alone over the rest of its
         # program (the other blocks, drawn above), a sixth of the cost of the whole; a
         # drop draws the rest alone.  Edits of two blocks execute the whole program.
-        flat = each.view(L, K, -1)
-        rest = _words(flat.to(torch.uint8).sum(1, keepdim=True, dtype=torch.uint8) > flat.to(torch.uint8))
+        before, after = torch.zeros_like(each), torch.zeros_like(each)  # OR of the blocks before / after k
+        for j in range(1, K):
+            before[:, j] = before[:, j - 1] | each[:, j - 1]
+            after[:, K - 1 - j] = after[:, K - j] | each[:, K - j]
+        rest = before | after  # (L, K, W): every block but k
         kb = mv[:, 1] // C.NUM_STEPS
         one = torch.ones(M, dtype=torch.bool, device=mv.device)
         for e in (4, 7):
@@ -541,7 +548,7 @@ def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
 
 
 @torch.no_grad()
-def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Pull in the side faces of parts that run hidden into other parts, keeping the
     drawing: a bar ends where the leg or back it meets begins.

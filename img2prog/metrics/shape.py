@@ -113,6 +113,34 @@ def count_true(mask):
     return ((words[..., None] >> shifts) & 255).sum((1, 2))
 
 
+_BIT_COUNTS: dict = {}  # device -> (256,) uint8 set bits of each byte
+
+
+def count_bits(packed):
+    """(B, ...) bit-packed tensor (uint8 bytes or int64 words) -> (B,) int64 number of
+    set bits per row: :func:`count_true` of the unpacked masks.
+
+    Each byte becomes its bit count through a table, then the counts are summed as in
+    :func:`count_true`, 31 words at a time (a byte lane then holds at most 248).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    x = packed.reshape(packed.shape[0], -1).contiguous().view(torch.uint8)
+    table = _BIT_COUNTS.get(x.device)
+    if table is None:
+        table = torch.tensor([bin(v).count("1") for v in range(256)], dtype=torch.uint8, device=x.device)
+        _BIT_COUNTS[x.device] = table
+    c = table.index_select(0, x.view(-1).int()).view(x.shape)
+    group = 8 * 31
+    pad = -c.shape[1] % group
+    if pad:
+        c = F.pad(c, (0, pad))
+    words = c.view(torch.int64).view(c.shape[0], -1, 31).sum(-1)
+    shifts = torch.arange(0, 64, 8, device=x.device)
+    return ((words[..., None] >> shifts) & 255).sum((1, 2))
+
+
 def iou_batch(a: Any, b: Any, *, threshold: float = IOU_THRESHOLD):
     """Batched :func:`iou` on torch.
 

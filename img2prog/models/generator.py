@@ -299,12 +299,6 @@ class ProgramGenerator(nn.Module):
         if not near.numel():
             return blocks
         m, k = margin[near].topk(min(retry, margin.shape[1]), 1, largest=False)
-        # and where the program stopped, however sure: a part missed at the end
-        vacant = blocks[near, :, 0, 0] == C.ID_VACANT
-        stop = torch.where(vacant.any(1), vacant.long().argmax(1), -1)
-        extra = (stop >= 0) & ~(k == stop[:, None]).any(1)
-        m = torch.cat([m, torch.where(extra, 0.0, float("inf"))[:, None].to(m.dtype)], 1)
-        k = torch.cat([k, stop.clamp(min=0)[:, None]], 1)
         shape = near[:, None].expand_as(k)
         ok = torch.isfinite(m)  # blocks decoded: up to and including the first vacant one
         shape, k = shape[ok], k[ok]

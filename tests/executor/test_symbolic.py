@@ -354,3 +354,31 @@ def test_mixed_batch_on_device_equals_cpu(device, size):
     bprogs = [random_program(np.random.default_rng(i), blocks_only=True) for i in range(40)]
     blocks = torch.from_numpy(np.stack([to_blocks(p) for p in bprogs]))
     assert torch.equal(execute(blocks.to(device), size=size).cpu(), execute(bprogs, size=size))
+
+
+def test_packed_execution_is_the_grid_bit_packed():
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.symbolic import _pack
+
+    cats = {c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")}
+    blocks = torch.from_numpy(sample_blocks(cats, 60, [4])[0])  # star bases: segments too
+    for n in (32, 16, 12):
+        grid = execute(blocks, size=n)
+        packed = execute(blocks, size=n, packed=True)
+        assert packed.shape == (60, n, n, -(-n // 8)) and packed.dtype == torch.uint8
+        assert torch.equal(packed, _pack(grid, torch.uint8))
+        # voxel [i, j, k] is bit k % 8 of byte [i, j, k // 8]
+        i, j, k = grid.nonzero()[0, 1:].tolist()
+        assert (int(packed[grid.nonzero()[0, 0], i, j, k // 8]) >> (k % 8)) & 1
+
+
+def test_pack_matches_a_weighted_sum_of_bytes():
+    from img2prog.executor.symbolic import _pack
+
+    g = torch.Generator().manual_seed(0)
+    for n in (8, 13, 32):
+        m = torch.rand(7, 5, n, generator=g) > 0.5
+        pad = torch.cat([m, m.new_zeros(7, 5, -n % 8)], -1)
+        want = (pad.view(7, 5, -1, 8).to(torch.uint8) * (1 << torch.arange(8, dtype=torch.uint8))).sum(-1,
+                                                                                                      dtype=torch.uint8)
+        assert torch.equal(_pack(m, torch.uint8), want)

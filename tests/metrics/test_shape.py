@@ -208,3 +208,19 @@ def test_shape_metrics_keys_describe_prediction():
     assert out["stable"] is True and out["connected"] is False
     same = shape_metrics(a, a, n=128)
     assert same["iou"] == 1.0 and same["chamfer"] == 0.0 and same["emd"] == 0.0
+
+
+def test_count_bits_counts_the_bits_of_packed_masks():
+    import torch
+
+    from img2prog.executor.symbolic import _pack
+    from img2prog.metrics.shape import count_bits, count_true
+
+    g = torch.Generator().manual_seed(1)
+    for n in (32, 16, 12):
+        m = torch.rand(9, n, n, n, generator=g) > 0.4
+        m[0] = True
+        m[1] = False
+        packed = _pack(m, torch.uint8)
+        assert torch.equal(count_bits(packed), count_true(m))
+        assert count_bits(packed)[0] == n ** 3 and count_bits(packed)[1] == 0
