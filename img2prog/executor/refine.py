@@ -548,7 +548,7 @@ def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
 
 
 @torch.no_grad()
-def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = 4,
+def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Pull in the side faces of parts that run hidden into other parts, keeping the
     drawing: a bar ends where the leg or back it meets begins.
@@ -652,9 +652,9 @@ def _faces_overlapped(blocks: torch.Tensor, b: torch.Tensor, r: torch.Tensor, fa
 
 
 def _tilted_bounds(rows: torch.Tensor) -> torch.Tensor:
-    """(B, R, 8) rows -> (B, R, 6) float64 boxes (:func:`row_bounds`), a tilted back's
-    widened along a1 to every layer's shift (``round(tilt * k / t)`` lies between 0 and
-    the tilt)."""
+    """(B, R, 8) rows -> (B, R, 6) float64 boxes (:func:`row_bounds`): a disc's
+    enclosing square, a tilted back's box widened along a1 to every layer's shift
+    (``round(tilt * k / t)`` lies between 0 and the tilt)."""
     from img2prog.executor.symbolic import row_bounds
 
     B, R = rows.shape[:2]
@@ -662,6 +662,11 @@ def _tilted_bounds(rows: torch.Tensor) -> torch.Tensor:
     tilt = torch.where(rows[..., 0] == C.ID_BACK, rows[..., 7], 0).double()
     box[..., 1] += tilt.clamp(max=0)
     box[..., 4] += tilt.clamp(min=0)
+    # a disc's row gives its a1 span only: its a2 span is the same about its a2 centre
+    disc = _id_mask(rows[..., 0], C.DISCS)
+    shift = (rows[..., 3] - rows[..., 2]).double()
+    box[..., 2] = torch.where(disc, box[..., 1] + shift, box[..., 2])
+    box[..., 5] = torch.where(disc, box[..., 4] + shift, box[..., 5])
     return box
 
 
@@ -885,7 +890,7 @@ def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     Returns:
         (B, K, 3, 8) int64.
     """
-    from img2prog.executor.symbolic import execute, row_bounds
+    from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
     dev = blocks.device
@@ -906,7 +911,7 @@ def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         # part may hide a one-voxel difference): the rest are not executed
         ri, rj = rows[s, i], rows[s, j]
         boxy = _id_mask(ri[:, 0], _BOXES) & _id_mask(rj[:, 0], _BOXES) & (ri[:, 7] == 0) & (rj[:, 7] == 0)
-        near = ((row_bounds(ri) - row_bounds(rj))[:, [1, 2, 4, 5]].abs() <= 1).all(1)
+        near = ((_tilted_bounds(ri[:, None]) - _tilted_bounds(rj[:, None]))[:, 0, [1, 2, 4, 5]].abs() <= 1).all(1)
         ok = boxy & near
         s, i, j, ki, kj = s[ok], i[ok], j[ok], ki[ok], kj[ok]
         if not len(s):

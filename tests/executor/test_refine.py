@@ -495,3 +495,22 @@ def test_polish_swaps_a_disc_and_a_square():
     wrong = truth.clone()
     wrong[0, 0, 0, 0], wrong[0, 0, 0, 5] = C.ID_BASE_SQUARE, 8  # a square base one voxel smaller
     assert torch.equal(polish_programs(execute(truth), wrong, rounds=1), truth)
+
+
+def test_part_boxes_hold_every_voxel_the_part_draws():
+    # the box tests that skip faces before executing rely on it (discs and tilted backs included)
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.refine import _tilted_bounds
+    from img2prog.executor.symbolic import unroll_blocks
+
+    cats = {c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")}
+    parts = unroll_blocks(torch.from_numpy(sample_blocks(cats, 80, [5], settle=False)[0])).view(-1, 8)
+    parts = parts[(parts[:, 0] != C.ID_VACANT) & (parts[:, 0] != C.ID_LINE)]
+    box = _tilted_bounds(parts[:, None])[:, 0]
+    occ = execute(torch.nn.functional.pad(parts[:, None, None], (0, 0, 0, 2)))  # each part alone
+    for q in range(len(parts)):
+        where = occ[q].nonzero().double() + 0.5  # voxel centres, in reference units at N = 32
+        assert len(where), parts[q]
+        assert bool((where >= box[q, :3]).all() and (where < box[q, 3:]).all()), parts[q]
+    kinds = set(parts[:, 0].tolist())
+    assert kinds & C.DISCS and C.ID_BACK in kinds and kinds & C.CORNER_CUBOIDS  # all kinds were checked
