@@ -619,14 +619,28 @@ _SLABS = {"top": (0, 1, 1), "bottom": (0, 0, 1), "a1_start": (1, 0, 1), "a1_end"
 move bares."""
 
 
-def _faces_overlapped(blocks: torch.Tensor, b: torch.Tensor, r: torch.Tensor, face: str, coverers,
-                      size: int) -> torch.Tensor:
-    """Whether the slab a move of ``face`` of row ``r`` (of the flattened K * 3) of
-    program ``b`` would bare overlaps the box of some other drawn part of it (every copy
-    of a loop counted): (n,) bool for (n,) ``b``, ``r``.  A necessary condition for
-    the face to be hidden, by boxes alone; segments count as overlapping everything."""
+def _part_boxes(blocks: torch.Tensor, coverers) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The boxes of every drawn part of programs (B, K, 3, 8), every copy of a loop
+    unrolled: (B, P, 6) boxes, (B, P) whether a part is a box that may cover (of
+    ``coverers``, None: any), (B,) whether a part of no box (a segment) may cover."""
     from img2prog.executor.symbolic import unroll_blocks
 
+    parts = unroll_blocks(blocks)
+    pid = parts[..., 0]
+    real = pid != C.ID_VACANT
+    if coverers is not None:
+        real &= _id_mask(pid, coverers)
+    boxes = _id_mask(pid, _BOXES)
+    return _tilted_bounds(parts), real & boxes, (real & ~boxes).any(1)
+
+
+def _faces_overlapped(blocks: torch.Tensor, b: torch.Tensor, r: torch.Tensor, face: str, parts,
+                      size: int) -> torch.Tensor:
+    """Whether the slab a move of ``face`` of row ``r`` (of the flattened K * 3) of
+    program ``b`` would bare overlaps the box of some other part of it: (n,) bool for
+    (n,) ``b``, ``r``; ``parts`` from :func:`_part_boxes` (boxes taken before faces
+    moved in are larger: still a necessary condition).  A necessary condition for the
+    face to be hidden, by boxes alone; segments count as overlapping everything."""
     axis, end, width = _SLABS[face]
     v = width * C.GRID_SIZE / size  # reference units of the slab
     row = blocks.reshape(blocks.shape[0], -1, C.ROW_WIDTH)[b, r]  # (n, 8)
@@ -636,18 +650,10 @@ def _faces_overlapped(blocks: torch.Tensor, b: torch.Tensor, r: torch.Tensor, fa
         slab[:, axis] = rb[:, 3 + axis] - v
     else:
         slab[:, 3 + axis] = rb[:, axis] + v
-    shapes, inv = b.unique(return_inverse=True)
-    parts = unroll_blocks(blocks[shapes])[inv]  # (n, P, 8): every copy
-    pb = _tilted_bounds(parts)
-    pid = parts[..., 0]
-    real = pid != C.ID_VACANT
-    if coverers is not None:
-        real &= _id_mask(pid, coverers)
-    boxes = _id_mask(pid, _BOXES)
-    loose = (real & ~boxes).any(1)  # a part of no box may hide anything
+    pb, cover, loose = (x[b] for x in parts)
     over = ((pb[..., :3] < slab[:, None, 3:]) & (pb[..., 3:] > slab[:, None, :3])).all(-1)
     itself = (pb == rb[:, None]).all(-1)  # the part's own first copy
-    hit = (over & ~itself & real & boxes).any(1)
+    hit = (over & ~itself & cover).any(1)
     return hit | loose | ~_id_mask(row[:, 0], _BOXES)
 
 
@@ -706,6 +712,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     cover_blocks = draws.view(B, K, C.NUM_STEPS).any(2)  # (B, K): blocks holding a coverer
     try_ = table(ids) & (rows[..., col] > 1)
     drawn = execute(blocks, size=size) if drawn is None else drawn
+    parts = None  # the parts' boxes, taken once: faces only move in
     for _ in range(rounds):
         if face in _SIDEWAYS:  # the a1 extent of a tilted back changes with height: any back may hide an end
             ok = try_ & draws.any(1, keepdim=True)
@@ -716,7 +723,8 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
             ok = try_ & (inside.any(2) | (wild & (coverers is None)))
         b, r = ok.nonzero(as_tuple=True)
         if len(b):  # by boxes first: no execution for a face no other part reaches
-            near = _faces_overlapped(blocks, b, r, face, coverers, size)
+            parts = _part_boxes(blocks, coverers) if parts is None else parts
+            near = _faces_overlapped(blocks, b, r, face, parts, size)
             b, r = b[near], r[near]
         if not len(b):
             break
@@ -735,8 +743,11 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
         move(trial, b, r)
         # Each change alone keeps the drawing; together they may not (two parts hiding
         # each other's faces): shapes where the joint change fails take only their first.
-        hit = b.unique()
-        bad = hit[~_draws_as(trial[hit].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), drawn[hit], size=size)]
+        # (b is sorted: a shape with one change was checked already)
+        hit, count = b.unique_consecutive(return_counts=True)
+        hit = hit[count > 1]
+        bad = hit[~_draws_as(trial[hit].view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), drawn[hit], size=size)] \
+            if len(hit) else hit
         keep = torch.ones(len(b), dtype=torch.bool, device=dev)
         if len(bad):
             first = torch.ones(len(b), dtype=torch.bool, device=dev)

@@ -44,8 +44,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     Returns the share of exactly right programs (equal to the label: the template's
     program in canonical form, :func:`img2prog.data.programs.sample_blocks`), the
     share whose execution equals the target voxel for voxel (some shapes are drawn by
-    programs that the canonical form does not map to one: a chair's back posts run up
-    beside a narrower back, or a back as wide as the posts), token accuracy over the
+    programs that the canonical form does not map to one: a seat and the support under
+    it written as one part, crossing bars whose ends hide in each other), token accuracy over the
     live steps, mean IoU of the symbolically executed prediction, and the share of labels that
     settling rewrote (``labels_settled``), overall and per category; ``refine``,
     ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
