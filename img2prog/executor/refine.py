@@ -586,31 +586,43 @@ def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     its shorter radius (:data:`C.SQUARE_OF_RECTANGLE`), keeping the drawing: a club
     chair's seat reaching into the arm panels that run up beside it is the square seat
     between them.  (B, K, 3, 8) -> same."""
+    def shorter(rows: torch.Tensor) -> None:
+        rows[:, 5] = torch.minimum(rows[:, 5], rows[:, 6])
+        rows[:, 6] = 0
+
+    return _rewrite_kept(blocks, C.SQUARE_OF_RECTANGLE, shorter, size=size, drawn=drawn)
+
+
+def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn) -> torch.Tensor:
+    """Rows of an ID in ``ids`` get its value as ID and ``edit`` (in place on the (n, 8)
+    rows, or None) to their arguments; the first such rewrite per shape that keeps the
+    drawing is kept (two parts may hide each other: settling's next pass takes the
+    others).  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
     blocks = blocks.clone()
     rows = blocks.view(B, -1, C.ROW_WIDTH)
-    b, r = _id_mask(rows[..., 0], C.SQUARE_OF_RECTANGLE).nonzero(as_tuple=True)
+    b, r = _id_mask(rows[..., 0], ids).nonzero(as_tuple=True)
     if not len(b):
         return blocks
     drawn = execute(blocks, size=size) if drawn is None else drawn
     table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
-    for rect, square in C.SQUARE_OF_RECTANGLE.items():
-        table[rect] = square
+    for old, new in ids.items():
+        table[old] = new
     cand = rows[b].clone()
     n = torch.arange(len(b), device=blocks.device)
-    cand[n, r, 0] = table[cand[n, r, 0]]
-    cand[n, r, 5] = torch.minimum(cand[n, r, 5], cand[n, r, 6])
-    cand[n, r, 6] = 0
+    row = cand[n, r]
+    row[:, 0] = table[row[:, 0]]
+    if edit is not None:
+        edit(row)
+    cand[n, r] = row
     cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
     same = _draws_as(cand, drawn[b], size=size)
-    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))  # one per shape and pass
+    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))
     won = (first < len(b)).nonzero(as_tuple=True)[0]
     blocks[won] = cand[first[won]]
     return blocks
-
-
 
 
 _SLABS = {"top": (0, 1, 1), "bottom": (0, 0, 1), "a1_start": (1, 0, 1), "a1_end": (1, 1, 1),
@@ -1011,31 +1023,9 @@ def grid_rear_posts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 def square_discs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                  drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a disc whose rim other parts hide (a circle base between side panels) as
-    the square of its arguments, keeping the drawing: no input tells the two apart.
-    (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
-    B, K = blocks.shape[:2]
-    blocks = blocks.clone()
-    rows = blocks.view(B, -1, C.ROW_WIDTH)
-    b, r = _id_mask(rows[..., 0], C.SQUARE_OF_DISC).nonzero(as_tuple=True)
-    if not len(b):
-        return blocks
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
-    for disc, square in C.SQUARE_OF_DISC.items():
-        table[disc] = square
-    cand = rows[b].clone()
-    n = torch.arange(len(b), device=blocks.device)
-    cand[n, r, 0] = table[cand[n, r, 0]]
-    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-    same = _draws_as(cand, drawn[b], size=size)
-    # the first disc per shape: two discs may hide each other's rims (settling's next
-    # pass takes the others)
-    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))
-    won = (first < len(b)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[first[won]]
-    return blocks
+    the square of its arguments (:data:`C.SQUARE_OF_DISC`), keeping the drawing: no
+    input tells the two apart.  (B, K, 3, 8) -> same."""
+    return _rewrite_kept(blocks, C.SQUARE_OF_DISC, None, size=size, drawn=drawn)
 
 
 def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
