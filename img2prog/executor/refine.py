@@ -575,8 +575,6 @@ _FACE_EDITS = {"top": ((4, -1),), "bottom": ((1, 1), (4, -1)), "a1_start": ((2, 
 delta) pairs; h is column 1, a1 column 2, a2 column 3, t column 4, r1 column 5, r2
 column 6."""
 _FACE_SIZE = {"top": 4, "bottom": 4, "a1_start": 5, "a1_end": 5, "a2_start": 6, "a2_end": 6, "centred_end": 5}
-_SIDEWAYS = ("a1_start", "a1_end", "a2_start", "a2_end", "centred_end")
-"""Faces that move along a1 or a2: any layer of the part may be the hidden one."""
 
 
 @torch.no_grad()
@@ -726,7 +724,7 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
     drawn = execute(blocks, size=size) if drawn is None else drawn
     parts = None  # the parts' boxes, taken once: faces only move in
     for _ in range(rounds):
-        if face in _SIDEWAYS:  # the a1 extent of a tilted back changes with height: any back may hide an end
+        if _SLABS[face][0]:  # a face along a1 or a2: any layer of the part may be the hidden one
             ok = try_ & draws.any(1, keepdim=True)
         else:
             layer = (rows[..., 1] + (0 if face == "bottom" else rows[..., 4] - 1))[:, :, None]
