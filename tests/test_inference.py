@@ -104,8 +104,8 @@ def test_shipped_generator_retry_finds_a_missed_part():
     model = load_generator()
     truth = torch.from_numpy(sample_blocks({"chair": 1, "table": 1}, 219, [5])[0][217:])  # two near misses
     target = execute(truth).unsqueeze(1).float()
-    plain = model.infer(target, refine=6, polish=8)["blocks"]
-    again = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    plain = model.infer(target, refine=6, polish=8, sidestep=0, append=False)["blocks"]
+    again = model.infer(target, refine=6, polish=8, retry=4, sidestep=0, append=False)["blocks"]
     before, after = iou_batch(target[:, 0] > 0, execute(plain)), iou_batch(target[:, 0] > 0, execute(again))
     assert bool((before < 1).all()) and bool((after > before).all()) and float(after[1]) == 1.0
 

@@ -50,6 +50,11 @@ POLISH_ROUNDS: int = 8
 DROP_BONUS: float = 1e-6
 """Polishing scores a program with one block fewer this much higher: it wins ties
 (an IoU step of one voxel in a 32^3 grid is at least 3e-5)."""
+SIDESTEP_WIDTH: int = 8
+SIDESTEP_ROUNDS: int = 3
+"""Sideways edits (the IoU kept) per shape that polishing left short, and the polish
+rounds after each (:func:`img2prog.executor.refine.sidestep_programs`)."""
+APPEND_MIN_MISSING: int = 0
 POLISH_REACH: int = 2
 """Polishing edits only parts within this many voxels of a wrong voxel."""
 BACK_REFIT: tuple[int, int, int, int] = (2, 3, 4, 2)
@@ -131,16 +136,29 @@ START_FACES_A1 = CORNER_CUBOIDS | {ID_BACK}
 START_FACES_A2 = CORNER_CUBOIDS | {ID_BACK, ID_SIDEBOARD}
 """Statements whose second and fifth (a1), third and sixth (a2) arguments are a corner
 and a span ``[s, s + r)``: a start face moves by ``(s - d, r + d)``."""
+CENTRED_A1_PANELS = frozenset({ID_SIDEBOARD})
+"""Statements centred along a1 (``[s1 - r1, s1 + r1)``): one a1 face moves by two,
+the other kept, through ``(s1 +- d, r1 + d)``."""
 VERTICAL_EXTENTS = frozenset(set(range(ID_LEG_CUBOID, ID_LINE)) | {ID_BACK_SUPPORT})
 """Statements whose first and fourth arguments are a vertical extent ``[h, h + t)``."""
 SETTLE_IDS = VERTICAL_EXTENTS
 """Parts whose hidden top faces settling lowers (:func:`img2prog.executor.refine.lower_hidden_tops`)."""
 SETTLE_ROUNDS: int = 16
 """At most this many voxels settling moves a hidden face or a face two parts share."""
+BLOCK_ORDER: tuple[int, ...] = (
+    ID_TOP_RECTANGLE, ID_TOP_SQUARE, ID_TOP_CIRCLE, ID_LAYER_RECTANGLE, ID_SUPPORT_CYLINDER, ID_SUPPORT_CUBOID,
+    ID_BASE_CIRCLE, ID_BASE_SQUARE, ID_BASE_LINE, ID_LEG_CUBOID, ID_LINE, ID_SIDEBOARD, ID_LOCKER,
+    ID_VERTICAL_BOARD, ID_HORIZONTAL_BAR, ID_CHAIR_BEAM, ID_BACK, ID_BACK_SUPPORT,
+)
+"""The canonical order of blocks, by the part each draws
+(:func:`img2prog.executor.refine.sort_blocks`): top down, then legs, panels, bars, backs."""
+SETTLE_GROW: int = 2
+"""At most this many voxels settling widens a part to cover the top of a part it cuts
+(:func:`img2prog.executor.refine.lower_hidden_tops`)."""
 SETTLE_PASSES: int = 3
 """Settling repeats its steps on the programs the last pass changed, at most this often
 (one step can bare a move for an earlier one)."""
-SETTLE_CENTRED_END_IDS = frozenset({ID_SIDEBOARD})
+SETTLE_CENTRED_END_IDS = CENTRED_A1_PANELS
 SETTLE_END_IN = frozenset({ID_BACK})
 """Panels (centred on a1) whose +a1 ends, hidden in a back, settling pulls back
 (:func:`img2prog.executor.refine.retract_hidden_ends`; the side faces of corner cuboids

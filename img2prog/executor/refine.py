@@ -117,6 +117,9 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
       over a support one layer too short);
     * the start face of a part anchored at a corner moved by one along a1 or a2, its
       far face kept: ``(s +- 1, r -+ 1)`` (a back starting one voxel late);
+    * one a1 face of a panel centred on a1 moved by two, the other kept:
+      ``(s1 +- 1, r1 + 1)`` and ``(s1 +- 1, r1 - 1)`` (an arm panel reaching two voxels
+      too far toward the back);
     * in a translation loop of such parts stepping along that axis, the faces the
       copies turn to each other, or those they turn away, moved by one in every copy
       (a pair of side panels one voxel too thick on their inner faces);
@@ -134,6 +137,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     ext = _id_mask(tok, C.VERTICAL_EXTENTS)  # (B, R)
     single, edge, shared = used.nonzero(), ext.nonzero(), _stacked(rows).nonzero()
     starts = [(1, _id_mask(tok, C.START_FACES_A1).nonzero()), (2, _id_mask(tok, C.START_FACES_A2).nonzero())]
+    panels = _id_mask(tok, C.CENTRED_A1_PANELS).nonzero()
     pairs = _loop_pairs(blocks)
 
     def col(n, v):
@@ -153,6 +157,10 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
         for slot, start in starts:  # (s - d, r + d): the start face moves, the far one stays
             n = len(start)
             out.append(torch.stack([start[:, 0], start[:, 1], col(n, slot), col(n, -d), start[:, 1], col(n, slot + 3),
+                                    col(n, d), col(n, -1), col(n, 0), col(n, 0)], 1))
+        n = len(panels)
+        for side in (-1, 1):  # (s1 + side * d, r1 + d): the face on -side stays
+            out.append(torch.stack([panels[:, 0], panels[:, 1], col(n, 1), col(n, side * d), panels[:, 1], col(n, 4),
                                     col(n, d), col(n, -1), col(n, 0), col(n, 0)], 1))
         for slot, b, loop, body in pairs:
             n = len(b)
@@ -327,25 +335,121 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     Returns:
         (B, K, 3, 8) int64, the polished programs.
     """
+    N = target.shape[-1]
+    target = target.bool()
+    blocks = blocks.clone()
+    words = _bits(target)  # scoring works on bit-packed grids: a candidate's drawing is 4 KB, not 32
+    cur = _iou_packed(words, blocks, torch.arange(len(blocks), device=blocks.device), size=N, chunk=chunk)
+    live = (cur < 1).nonzero(as_tuple=True)[0]
+    # A block drawn twice (a generator that has not stopped repeats one) cannot be
+    # dropped by single drops when it is wrong: the copies go first, the drawing kept.
+    blocks[live] = drop_hidden_blocks(blocks[live], size=N)
+    for _ in range(rounds):
+        if not live.numel():
+            break
+        cand, shape, raw, M = _edit_round(words, target, blocks, live, chunk=chunk)
+        # a dropped block wins ties: of two programs drawing as well, the shorter
+        bonus = torch.cat([torch.zeros(M), torch.full((len(cand) - M,), C.DROP_BONUS)]).to(cand.device)
+        first = first_best(raw + bonus, shape, cur)
+        gain = first[live] < len(cand)
+        if not bool(gain.any()):
+            break
+        won = live[gain]
+        blocks[won] = cand[first[won]]
+        cur[won] = raw[first[won]]
+        live = won[cur[won] < 1]
+    return blocks
+
+
+@torch.no_grad()
+def sidestep_programs(target: torch.Tensor, blocks: torch.Tensor, *, width: int = C.SIDESTEP_WIDTH,
+                      rounds: int = C.SIDESTEP_ROUNDS, chunk: int = 2048) -> torch.Tensor:
+    """Polish again from the sideways edits of programs polishing left short of their
+    target.
+
+    Hill climbing stops where every edit lowers the IoU; some fixes need one edit that
+    keeps it first (a locker's face moved out under a side panel that hides it, so
+    that the panel's inner face can move in).  For each shape not drawn exactly, up to
+    ``width`` edits of :func:`_moves` that leave its IoU as it is are each polished
+    (:func:`polish_programs`), and the best result is kept when it raises the IoU.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs (polished).
+        width: at most this many sideways edits per shape, in the order of :func:`_moves`.
+        rounds: polish rounds after each.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    N = target.shape[-1]
+    target = target.bool()
+    blocks = blocks.clone()
+    words = _bits(target)
+    cur = _iou_packed(words, blocks, torch.arange(len(blocks), device=blocks.device), size=N, chunk=chunk)
+    live = (cur < 1).nonzero(as_tuple=True)[0]
+    if not live.numel() or width <= 0:
+        return blocks
+    cand, shape, raw, M = _edit_round(words, target, blocks, live, chunk=chunk)
+    side = ((raw[:M] - cur[shape[:M]]).abs() <= 1e-7).nonzero(as_tuple=True)[0]
+    # the first `width` of each shape: rank within the shape's run after a stable sort
+    order = side[torch.sort(shape[side], stable=True).indices]
+    g = shape[order]
+    start = torch.ones_like(g, dtype=torch.bool)
+    start[1:] = g[1:] != g[:-1]
+    pos = torch.arange(len(g), device=g.device)
+    first_pos = torch.cummax(torch.where(start, pos, 0), 0).values
+    pick = order[(pos - first_pos) < width]
+    if not len(pick):
+        return blocks
+    vs = shape[pick]
+    pol = polish_programs(target[vs], cand[pick], rounds=rounds, chunk=chunk)
+    sc = _iou_packed(words, pol, vs, size=N, chunk=chunk)
+    first = first_best(sc, vs, cur)
+    won = (first < len(sc)).nonzero(as_tuple=True)[0]
+    blocks[won] = pol[first[won]]
+    return blocks
+
+
+def _rest_bits(each: torch.Tensor) -> torch.Tensor:
+    """(B, K, W) packed drawings of each block -> (B, K, W): the OR of every block but k."""
+    K = each.shape[1]
+    before, after = torch.zeros_like(each), torch.zeros_like(each)  # OR of the blocks before / after k
+    for j in range(1, K):
+        before[:, j] = before[:, j - 1] | each[:, j - 1]
+        after[:, K - 1 - j] = after[:, K - j] | each[:, K - j]
+    return before | after
+
+
+def _iou_packed(words: torch.Tensor, progs: torch.Tensor, shape: torch.Tensor, *, size: int,
+                chunk: int) -> torch.Tensor:
+    """IoU of programs ``progs`` (Q, K, 3, 8) with the bit-packed targets ``words[shape]``."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_bits
+
+    N = size
+    out = torch.empty(len(progs), device=progs.device)
+    for s in range(0, len(progs), chunk):
+        occ = _bits(execute(progs[s:s + chunk], size=N, packed=True), packed=True)
+        t = words.index_select(0, shape[s:s + chunk])
+        out[s:s + chunk] = count_bits(occ & t) / count_bits(occ | t).clamp(min=1)
+    return out
+
+
+def _edit_round(words: torch.Tensor, target: torch.Tensor, blocks: torch.Tensor, live: torch.Tensor, *,
+                chunk: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Every edit (:func:`_moves`) and every block drop of the programs ``blocks[live]``
+    that touches a part near a wrong voxel, scored.
+
+    Returns the candidate programs (Q, K, 3, 8), their shape indices (Q,), their IoU
+    with the target (Q,), and M: candidates ``[:M]`` are edits, the rest drops.
+    """
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import count_bits
 
     N, K = target.shape[-1], blocks.shape[1]
-    target = target.bool()
-    blocks = blocks.clone()
 
-    # scoring works on bit-packed grids: a candidate's drawing is 4 KB, not 32
-    words = _bits(target)
-
-    def iou(progs: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:  # programs vs target[shape]
-        out = torch.empty(len(progs), device=progs.device)
-        for s in range(0, len(progs), chunk):
-            occ = _bits(execute(progs[s:s + chunk], size=N, packed=True), packed=True)
-            t = words.index_select(0, shape[s:s + chunk])
-            out[s:s + chunk] = count_bits(occ & t) / count_bits(occ | t).clamp(min=1)
-        return out
-
-    def over_rest(one_block, rest, l, k, live) -> torch.Tensor:
+    def over_rest(one_block, rest, l, k) -> torch.Tensor:
         """IoU of block ``one_block[q]`` (Q, 3, 8) (None: nothing) drawn over
         ``rest[l[q], k[q]]`` with target[live[l[q]]]."""
         out = torch.empty(len(l), device=rest.device)
@@ -359,71 +463,49 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
             out[s:s + chunk] = count_bits(x & t) / count_bits(x | t).clamp(min=1)
         return out
 
-    cur = iou(blocks, torch.arange(len(blocks), device=blocks.device))
-    live = (cur < 1).nonzero(as_tuple=True)[0]
-    # A block drawn twice (a generator that has not stopped repeats one) cannot be
-    # dropped by single drops when it is wrong: the copies go first, the drawing kept.
-    blocks[live] = drop_hidden_blocks(blocks[live], size=N)
-    for _ in range(rounds):
-        if not live.numel():
-            break
-        # Only parts within REACH voxels of a wrong voxel are edited: a face moved by
-        # one voxel changes voxels next to the part only.  Loop rows move whole
-        # copies, so their edits are always tried.
-        L = len(live)
-        each = _bits(execute(blocks[live].reshape(-1, 1, C.NUM_STEPS, C.ROW_WIDTH), size=N, packed=True),
-                     packed=True).view(L, K, -1)
-        wrong = execute(blocks[live], size=N) ^ target[live]
-        near = _bits(_dilate(wrong, C.POLISH_REACH))[:, None]
-        touch = (each & near).ne(0).any(2)  # (L, K)
-        mv = _moves(blocks[live])
-        rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
-        keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
-        b3 = mv[:, 7].clamp(min=0) // C.NUM_STEPS
-        keep |= (mv[:, 7] >= 0) & touch[mv[:, 0], b3]
-        mv = mv[keep]
-        M = len(mv)
-        cand = rows[mv[:, 0]].clone()
-        k = torch.arange(M, device=mv.device)
-        for e in (1, 4, 7):
-            on = mv[:, e] >= 0
-            cand[k[on], mv[on, e], 1 + mv[on, e + 1]] += mv[on, e + 2]
-        cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
-        cand = cand.view(M, K, C.NUM_STEPS, C.ROW_WIDTH)
-        drops, dl = _drops(blocks[live])
-        cand = torch.cat([cand, drops])
-        shape = torch.cat([live[mv[:, 0]], live[dl]])
-        # Most edits change one block: that block is drawn alone over the rest of its
-        # program (the other blocks, drawn above), a sixth of the cost of the whole; a
-        # drop draws the rest alone.  Edits of two blocks execute the whole program.
-        before, after = torch.zeros_like(each), torch.zeros_like(each)  # OR of the blocks before / after k
-        for j in range(1, K):
-            before[:, j] = before[:, j - 1] | each[:, j - 1]
-            after[:, K - 1 - j] = after[:, K - j] | each[:, K - j]
-        rest = before | after  # (L, K, W): every block but k
-        kb = mv[:, 1] // C.NUM_STEPS
-        one = torch.ones(M, dtype=torch.bool, device=mv.device)
-        for e in (4, 7):
-            one &= (mv[:, e] < 0) | (mv[:, e] // C.NUM_STEPS == kb)
-        raw = torch.empty(len(cand), device=cand.device)
-        o = one.nonzero(as_tuple=True)[0]
-        raw[o] = over_rest(cand[o, kb[o]], rest, mv[o, 0], kb[o], live)
-        w = (~one).nonzero(as_tuple=True)[0]
-        raw[w] = iou(cand[w], shape[w])
-        d = torch.arange(len(dl), device=dl.device)
-        _, kd = (blocks[live][:, :, 0, 0] != C.ID_VACANT).nonzero(as_tuple=True)
-        raw[M + d] = over_rest(None, rest, dl, kd, live)
-        # a dropped block wins ties: of two programs drawing as well, the shorter
-        sc = raw + torch.cat([torch.zeros(M), torch.full((len(dl),), C.DROP_BONUS)]).to(cand.device)
-        first = first_best(sc, shape, cur)
-        gain = first[live] < len(cand)
-        if not bool(gain.any()):
-            break
-        won = live[gain]
-        blocks[won] = cand[first[won]]
-        cur[won] = raw[first[won]]
-        live = won[cur[won] < 1]
-    return blocks
+    # Only parts within REACH voxels of a wrong voxel are edited: a face moved by
+    # one voxel changes voxels next to the part only.  Loop rows move whole
+    # copies, so their edits are always tried.
+    L = len(live)
+    each = _bits(execute(blocks[live].reshape(-1, 1, C.NUM_STEPS, C.ROW_WIDTH), size=N, packed=True),
+                 packed=True).view(L, K, -1)
+    wrong = execute(blocks[live], size=N) ^ target[live]
+    near = _bits(_dilate(wrong, C.POLISH_REACH))[:, None]
+    touch = (each & near).ne(0).any(2)  # (L, K)
+    mv = _moves(blocks[live])
+    rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
+    keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
+    b3 = mv[:, 7].clamp(min=0) // C.NUM_STEPS
+    keep |= (mv[:, 7] >= 0) & touch[mv[:, 0], b3]
+    mv = mv[keep]
+    M = len(mv)
+    cand = rows[mv[:, 0]].clone()
+    k = torch.arange(M, device=mv.device)
+    for e in (1, 4, 7):
+        on = mv[:, e] >= 0
+        cand[k[on], mv[on, e], 1 + mv[on, e + 1]] += mv[on, e + 2]
+    cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+    cand = cand.view(M, K, C.NUM_STEPS, C.ROW_WIDTH)
+    drops, dl = _drops(blocks[live])
+    cand = torch.cat([cand, drops])
+    shape = torch.cat([live[mv[:, 0]], live[dl]])
+    # Most edits change one block: that block is drawn alone over the rest of its
+    # program (the other blocks, drawn above), a sixth of the cost of the whole; a
+    # drop draws the rest alone.  Edits of two blocks execute the whole program.
+    rest = _rest_bits(each)
+    kb = mv[:, 1] // C.NUM_STEPS
+    one = torch.ones(M, dtype=torch.bool, device=mv.device)
+    for e in (4, 7):
+        one &= (mv[:, e] < 0) | (mv[:, e] // C.NUM_STEPS == kb)
+    raw = torch.empty(len(cand), device=cand.device)
+    o = one.nonzero(as_tuple=True)[0]
+    raw[o] = over_rest(cand[o, kb[o]], rest, mv[o, 0], kb[o])
+    w = (~one).nonzero(as_tuple=True)[0]
+    raw[w] = _iou_packed(words, cand[w], shape[w], size=N, chunk=chunk)
+    d = torch.arange(len(dl), device=dl.device)
+    _, kd = (blocks[live][:, :, 0, 0] != C.ID_VACANT).nonzero(as_tuple=True)
+    raw[M + d] = over_rest(None, rest, dl, kd)
+    return cand, shape, raw, M
 
 
 def _back_grid(device) -> torch.Tensor:
@@ -777,60 +859,84 @@ def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: i
 
 
 def _grow_edits() -> dict[int, list[tuple[tuple[int, int], ...]]]:  # built once, as _GROW
-    """Per statement ID, the edits ``((slot, delta), ...)`` that widen it by one voxel on one side."""
+    """Per statement ID, the edits ``((slot, delta), ...)`` that widen it on one side or
+    on both, by one voxel, then by up to ``C.SETTLE_GROW`` (a bar reaching over the
+    beams at both its ends, two voxels wide)."""
     out = {}
-    for i in C.CORNER_CUBOIDS:
-        out[i] = [((1, -1), (4, 1)), ((4, 1),), ((2, -1), (5, 1)), ((5, 1),)]
-    out[C.ID_SIDEBOARD] = [((4, 1),), ((2, -1), (5, 1)), ((5, 1),)]
-    for i in C.CENTRED_RECTANGLES:
-        out[i] = [((4, 1),), ((5, 1),)]
-    for i in C.CENTRED_SQUARES | C.DISCS:
-        out[i] = [((4, 1),)]
+    for g in range(1, C.SETTLE_GROW + 1):
+        for i in C.CORNER_CUBOIDS:
+            out.setdefault(i, []).extend([((1, -g), (4, g)), ((4, g),), ((2, -g), (5, g)), ((5, g),),
+                                          ((1, -g), (4, 2 * g)), ((2, -g), (5, 2 * g))])
+        out.setdefault(C.ID_SIDEBOARD, []).extend([((4, g),), ((2, -g), (5, g)), ((5, g),), ((2, -g), (5, 2 * g))])
+        for i in C.CENTRED_RECTANGLES:
+            out.setdefault(i, []).extend([((4, g),), ((5, g),)])
+        for i in C.CENTRED_SQUARES | C.DISCS:
+            out.setdefault(i, []).append(((4, g),))
     return out
 
 
 _GROW = _grow_edits()
 
 
+def _grow_table() -> tuple[torch.Tensor, torch.Tensor]:  # built once, as _GROW_TABLE
+    """:data:`_GROW` as tensors: (V, E, 2) argument slots (-1: none) and deltas of
+    every ID's edits, padded."""
+    E = max(len(v) for v in _GROW.values())
+    slot = torch.full((C.VOCAB_SIZE, E, 2), -1, dtype=torch.long)
+    delta = torch.zeros(C.VOCAB_SIZE, E, 2, dtype=torch.long)
+    for i, edits in _GROW.items():
+        for e, edit in enumerate(edits):
+            for q, (sl, d) in enumerate(edit):
+                slot[i, e, q], delta[i, e, q] = sl, d
+    return slot, delta
+
+
+_GROW_TABLE = _grow_table()
+
+
 def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
     """Second pass of :func:`lower_hidden_tops`: a part whose top pokes into a part that
     stops one voxel short of covering it (a chair beam running up into an arm bar
     that starts one voxel late) is cut to end where that part begins, while that part
-    widens by one voxel to cover what the cut bares; kept when the drawing is
-    unchanged."""
+    widens by one voxel, or a few, to cover what the cut bares; kept when the drawing
+    is unchanged."""
     B, K = blocks.shape[:2]
     dev = blocks.device
-    grow = _GROW
+    slot, delta = (x.to(dev) for x in _GROW_TABLE)  # (V, E, 2)
+    E = slot.shape[1]
+    blocks = blocks.clone()
+    todo = torch.arange(B, device=dev)
+    eye = torch.eye(K * C.NUM_STEPS, dtype=torch.bool, device=dev)
     for _ in range(rounds):
-        rows = blocks.view(B, -1, C.ROW_WIDTH).tolist()
-        cands, owner = [], []
-        for b, prog in enumerate(rows):
-            for i, ri in enumerate(prog):
-                if ri[0] not in ids or ri[4] <= 1:
-                    continue
-                top = ri[1] + ri[4] - 1
-                for j, rj in enumerate(prog):
-                    # i's top pokes into j from below: i is cut to end where j begins
-                    if j == i or rj[0] not in grow or not ri[1] < rj[1] <= top < rj[1] + rj[4]:
-                        continue
-                    for edit in grow[rj[0]]:
-                        c = [list(r) for r in prog]
-                        c[i][4] = rj[1] - ri[1]
-                        for slot, d in edit:
-                            c[j][1 + slot] += d
-                        cands.append(c)
-                        owner.append(b)
-        if not cands:
+        rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
+        tok, h, t = rows[..., 0], rows[..., 1], rows[..., 4]
+        top = (h + t - 1)[:, :, None]
+        # i's top pokes into j from below: i is cut to end where j begins, j widens
+        poke = (_id_mask(tok, ids) & (t > 1))[:, :, None] & (slot[tok, 0, 0] >= 0)[:, None, :] & ~eye
+        poke &= (h[:, :, None] < h[:, None, :]) & (h[:, None, :] <= top) & (top < (h + t)[:, None, :])
+        s, i, j = poke.nonzero(as_tuple=True)
+        e = torch.arange(E, device=dev).repeat(len(s))
+        s, i, j = (x.repeat_interleave(E) for x in (s, i, j))
+        tj = tok[s, j]
+        ok = slot[tj, e, 0] >= 0
+        s, i, j, e, tj = s[ok], i[ok], j[ok], e[ok], tj[ok]
+        if not len(s):
             break
-        cand = torch.tensor(cands, dtype=torch.long, device=dev).view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-        own = torch.tensor(owner, device=dev)
-        same = _draws_as(cand, drawn[own], size=size)
+        n = torch.arange(len(s), device=dev)
+        cand = rows[s].clone()
+        cand[n, i, 4] = h[s, j] - h[s, i]
+        for q in (0, 1):
+            sl, d = slot[tj, e, q], delta[tj, e, q]
+            on = sl >= 0
+            cand[n[on], j[on], 1 + sl[on]] += d[on]
+        cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+        same = _draws_as(cand, drawn[todo[s]], size=size)
         if not bool(same.any()):
             break
-        first = first_best(same.float(), own, torch.zeros(B, device=dev))  # the first that draws the same
+        first = first_best(same.float(), s, torch.zeros(len(todo), device=dev))  # the first that draws the same
         won = (first < len(cand)).nonzero(as_tuple=True)[0]
-        blocks = blocks.clone()
-        blocks[won] = cand[first[won]]
+        blocks[todo[won]] = cand[first[won]]
+        todo = todo[won]
     return blocks
 
 
@@ -943,16 +1049,96 @@ def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         down[n, i, 4] += rows[s, j, 4]
         up = rows[s].clone()  # i dropped, j reaching up over it
         up[n, j, 4] += rows[s, i, 4]
+        # or with the parts standing on i reaching down to i's bottom too (side panels
+        # on a seat that is one with its support: the panels cover the seat's rim)
+        # (a back standing there keeps its bottom: its tilt runs from there)
+        on_i = (_stacked(rows)[s, :, i] & (rows[s, :, 0] != C.ID_BACK)).long() * rows[s, i, 4][:, None]  # (n, R)
+        follow = []
+        for c in (down, up):
+            c = c.clone()
+            c[..., 1] -= on_i
+            c[..., 4] += on_i
+            follow.append(c)
         shape4 = (-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-        cand = torch.stack([_without(down.view(shape4), n, kj), _without(up.view(shape4), n, ki)], 1)
+        cand = torch.stack([_without(down.view(shape4), n, kj), _without(up.view(shape4), n, ki),
+                            _without(follow[0].view(shape4), n, kj), _without(follow[1].view(shape4), n, ki)], 1)
         cand = cand.view(-1, *shape4[1:])
-        owner = s.repeat_interleave(2)
+        owner = s.repeat_interleave(4)
         same = _draws_as(cand, drawn[todo[owner]], size=size)
         if not bool(same.any()):
             break
         idi, idj = rows[s, i, 0], rows[s, j, 0]
-        prefer = torch.stack([idi < idj, idj <= idi], 1).flatten()
-        first = first_best(same.float() * (1 + prefer.float()), owner, torch.zeros(len(todo), device=dev))
+        prefer = torch.stack([idi < idj, idj <= idi] * 2, 1).float()
+        prefer[:, :2] += 2  # parts standing on i follow only where nothing else draws the same
+        first = first_best(same.float() * (1 + prefer.flatten()), owner, torch.zeros(len(todo), device=dev))
+        won = (first < len(cand)).nonzero(as_tuple=True)[0]
+        blocks[todo[won]] = cand[first[won]]
+        todo = todo[won]
+    return blocks
+
+
+@torch.no_grad()
+def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                             drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write two parts side by side that draw as one part as that one part.
+
+    A back three voxels thick draws as a back two thick and a back one thick beside
+    it.  For every two statements of one ID anchored at a corner along a1 or a2, in
+    blocks of the same loops, with every argument equal but that axis's span, where
+    the two spans touch or overlap: the earlier block's statement spans both and the
+    later block goes, kept when the drawing is the same.  Repeats while a shape changes.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    todo = torch.arange(B, device=dev)
+    steps = torch.arange(C.NUM_STEPS, device=dev)
+    R = K * C.NUM_STEPS
+    later = torch.ones(R, R, dtype=torch.bool, device=dev).triu(1)
+    for _ in range(K):
+        sub = blocks[todo]
+        rows = sub.view(len(todo), -1, C.ROW_WIDTH)
+        cands, owner = [], []
+        for axis, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
+            s0, e0 = 1 + axis, 4 + axis  # columns of the start and the span
+            other = torch.ones(C.ROW_WIDTH, dtype=torch.bool, device=dev)
+            other[[s0, e0]] = False
+            eq = (rows[:, :, None, other] == rows[:, None, :, other]).all(-1)
+            a, b = rows[..., s0], rows[..., s0] + rows[..., e0]
+            touch = (a[:, :, None] <= b[:, None, :]) & (a[:, None, :] <= b[:, :, None])
+            ok = eq & touch & _id_mask(rows[..., 0], ids)[:, :, None] & later
+            s, i, j = ok.nonzero(as_tuple=True)
+            ki, kj, step = i // C.NUM_STEPS, j // C.NUM_STEPS, i % C.NUM_STEPS
+            head = ((sub[s, ki] == sub[s, kj]).all(-1) | (steps[None, :] >= step[:, None])).all(1)
+            keep = (ki != kj) & (step == j % C.NUM_STEPS) & head
+            s, i, j, kj = s[keep], i[keep], j[keep], kj[keep]
+            if not len(s):
+                continue
+            n = torch.arange(len(s), device=dev)
+            c = rows[s].clone()
+            lo = torch.minimum(a[s, i], a[s, j])
+            c[n, i, s0] = lo
+            c[n, i, e0] = torch.maximum(b[s, i], b[s, j]) - lo
+            cands.append(_without(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), n, kj))
+            owner.append(s)
+        if not cands:
+            break
+        cand, own = torch.cat(cands), torch.cat(owner)
+        same = _draws_as(cand, drawn[todo[own]], size=size)
+        if not bool(same.any()):
+            break
+        first = first_best(same.float(), own, torch.zeros(len(todo), device=dev))
         won = (first < len(cand)).nonzero(as_tuple=True)[0]
         blocks[todo[won]] = cand[first[won]]
         todo = todo[won]
@@ -1026,11 +1212,41 @@ def square_discs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return _rewrite_kept(blocks, C.SQUARE_OF_DISC, None, size=size, drawn=drawn)
 
 
-def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
-    """Remove translation loops of one copy (they draw their body once, where it is):
-    ``[T(1), P, 0]`` is ``[P, 0, 0]``, ``[T, T(1), P]`` is ``[T, P, 0]``.
+@torch.no_grad()
+def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+                       drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Make translation loops one copy shorter while the drawing stays the same: a
+    last copy outside the grid, or hidden in other parts, draws nothing.
     (B, K, 3, 8) -> same."""
-    one = (blocks[..., 0] == C.ID_TRANSLATE) & (blocks[..., 1] == 1)  # (B, K, 3)
+    from img2prog.executor.symbolic import execute
+
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    todo = torch.arange(len(blocks), device=blocks.device)
+    for _ in range(rounds):
+        rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
+        s, r = ((rows[..., 0] == C.ID_TRANSLATE) & (rows[..., 1] > 1)).nonzero(as_tuple=True)
+        if not len(s):
+            break
+        cand = rows[s].clone()
+        cand[torch.arange(len(s), device=blocks.device), r, 1] -= 1
+        cand = cand.view(-1, *blocks.shape[1:])
+        same = _draws_as(cand, drawn[todo[s]], size=size)
+        if not bool(same.any()):
+            break
+        first = first_best(same.float(), s, torch.zeros(len(todo), device=blocks.device))
+        won = (first < len(s)).nonzero(as_tuple=True)[0]
+        blocks[todo[won]] = cand[first[won]]
+        todo = todo[won]
+    return blocks
+
+
+def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
+    """Remove translation loops of one copy, or whose copies all coincide (a step of
+    zero): they draw their body once, where it is.  ``[T(1), P, 0]`` is ``[P, 0, 0]``,
+    ``[T, T(1), P]`` is ``[T, P, 0]``.  (B, K, 3, 8) -> same."""
+    still = (blocks[..., 2:5] == 0).all(-1)
+    one = (blocks[..., 0] == C.ID_TRANSLATE) & ((blocks[..., 1] == 1) | still)  # (B, K, 3)
     if not bool(one.any()):
         return blocks.clone()
     pos = torch.arange(C.NUM_STEPS, device=blocks.device)
@@ -1093,17 +1309,47 @@ def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> t
     return blocks
 
 
-def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Tensor:
+def _block_rank() -> torch.Tensor:  # built once, as _RANK
+    rank = torch.full((C.VOCAB_SIZE,), len(C.BLOCK_ORDER), dtype=torch.long)
+    for r, i in enumerate(C.BLOCK_ORDER):
+        rank[i] = r
+    rank[C.ID_VACANT] = len(C.BLOCK_ORDER) + 1  # vacant blocks last
+    return rank
+
+
+_RANK = _block_rank()
+
+
+def sort_blocks(blocks: torch.Tensor) -> torch.Tensor:
+    """Sort each program's blocks: by the part they draw (``C.BLOCK_ORDER``), then by
+    their rows, value by value; vacant blocks last.  A program draws the union of its
+    blocks, so every order draws the same.  (B, K, 3, 8) -> same."""
+    B, K = blocks.shape[:2]
+    tok = blocks[..., 0]
+    loop = (tok == C.ID_TRANSLATE) | (tok == C.ID_ROTATE)
+    body = tok.gather(2, (~loop).long().argmax(-1, keepdim=True))[..., 0]  # the first row not a loop
+    keys = [_RANK.to(blocks.device)[body.clamp(0, C.VOCAB_SIZE - 1)], *blocks.flatten(2).unbind(-1)]
+    idx = torch.arange(K, device=blocks.device).expand(B, K)
+    for key in reversed(keys):  # least significant first, each sort stable
+        idx = idx.gather(1, key.gather(1, idx).argsort(dim=1, stable=True))
+    return blocks.gather(1, idx[..., None, None].expand_as(blocks))
+
+
+def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: bool = True) -> torch.Tensor:
     """Write programs one way without changing their drawings: the canonical form that
     template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
     inference ends with, so that programs drawing the same voxels compare equal where
     no input could tell them apart.  :func:`drop_hidden_blocks`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`square_hidden_rectangles`,
-    :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`, :func:`grid_rear_posts`, :func:`square_discs`,
-    :func:`unwrap_single_loops`, :func:`start_rotations_first`.  (B, K, 3, 8) -> same."""
+    :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
+    :func:`merge_side_by_side_parts`, :func:`grid_rear_posts`, :func:`square_discs`, :func:`trim_hidden_copies`,
+    :func:`unwrap_single_loops`, :func:`start_rotations_first`, and with ``order``,
+    :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
+    blocks, the order decides).  ``order=False`` keeps the blocks in the order written
+    (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
-    blocks = blocks.clone()
+    blocks = sort_blocks(blocks) if order else blocks.clone()
     drawn = execute(blocks, size=size)  # what every step keeps
     todo = torch.arange(len(blocks), device=blocks.device)
     for _ in range(C.SETTLE_PASSES):
@@ -1117,9 +1363,13 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.T
         b = retract_hidden_ends(b, size=size, drawn=d)
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)
+        b = merge_side_by_side_parts(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
+        b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(unwrap_single_loops(b), size=size)
+        if order:
+            b = sort_blocks(b)
         blocks[todo] = b
         todo = todo[(b != before).flatten(1).any(1)]
         if not len(todo):

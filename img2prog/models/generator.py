@@ -164,7 +164,8 @@ class ProgramGenerator(nn.Module):
     @torch.no_grad()
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
               polish: int = 0, retry: int = 0, settle: bool = True, refit: bool = True,
-              force: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+              sidestep: int = C.SIDESTEP_WIDTH, append: bool = True, force: torch.Tensor | None = None,
+              extend: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
         Args:
@@ -193,8 +194,20 @@ class ProgramGenerator(nn.Module):
                 exactly are refitted (:func:`img2prog.executor.refine.refit_backs`)
                 and polished again (a retry's decodings are not: it keeps the
                 search affordable).
+            sidestep: with ``polish``, shapes still not drawn exactly are polished
+                again from up to this many edits each that keep their IoU
+                (:func:`img2prog.executor.refine.sidestep_programs`; not in a
+                retry's decodings either).
+            append: with ``polish``, shapes not drawn exactly are also decoded on
+                from their whole program, one more block forced to draw (see
+                ``extend``), refined and polished in the same batch as the retries
+                (a part the network stopped before); the best drawing is kept.
             force: (B, K) int64 first tokens to decode block k with (-1: the
-                network's choice).
+                network's choice, -2: its best choice that is not vacant).
+            extend: (B, K, 3, 8) int64 programs to go on from: their non-vacant
+                leading blocks are taken as written, and the block after them is
+                decoded with a first token that is not vacant (a block the program
+                missed), the rest as usual.
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
@@ -202,7 +215,8 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import polish_programs, refine_blocks, refit_backs, settle_programs
+        from img2prog.executor.refine import (polish_programs, refine_blocks, refit_backs, settle_programs,
+                                              sidestep_programs)
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -219,6 +233,11 @@ class ProgramGenerator(nn.Module):
         target_stem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
         h = target.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)
+        if extend is not None:  # the given blocks, then one forced to draw
+            given = (extend[:, :, 0, 0] != C.ID_VACANT).long().cumprod(1).sum(1)  # (B,) leading blocks
+            force = torch.full((B, K), -1, dtype=torch.long, device=dev) if force is None else force.clone()
+            sel = (given > 0) & (given < K)  # rows without given blocks decode as usual
+            force[sel, given[sel]] = -2
         for k in range(K):
             # only the shapes still drawing: a finished program's later blocks stay vacant
             idx = (~done).nonzero(as_tuple=True)[0]
@@ -245,6 +264,7 @@ class ProgramGenerator(nn.Module):
                     if force is not None:
                         f = force[idx, k]
                         tok = torch.where(f >= 0, f, tok)
+                        tok = torch.where(f == -2, logits[:, 1:C.ID_END].argmax(-1) + 1, tok)
                 alog = self._arg_logits(state[0], tok).float()
                 a = alog.argmax(-1) + C.ARG_MIN
                 if refine:
@@ -263,6 +283,9 @@ class ProgramGenerator(nn.Module):
                 moves = torch.stack([torch.where(p >= C.REFINE_MIN_P, i // C.MAX_ARGS, -1), i % C.MAX_ARGS,
                                      alt_v.flatten(1).gather(1, i)], -1)
                 blk = refine_blocks(tgt[:, 0] > 0.5, cnv[:, 0] > 0.5, blk, moves)
+            if extend is not None:
+                kept = given[idx] > k
+                blk[kept] = extend[idx[kept], k]
             blocks[idx, k] = blk
             done[idx] = blk[:, 0, 0] == C.ID_VACANT
             if bool(done.all()):
@@ -272,14 +295,18 @@ class ProgramGenerator(nn.Module):
         blocks = _mask_unused(blocks)
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
-        if retry:
-            blocks = self._retry(target, blocks, margin, second, retry=retry, refine=refine, polish=polish)
+        if retry or (append and polish):
+            blocks = self._retry(target, blocks, margin, second, retry=retry, append=append and bool(polish),
+                                 refine=refine, polish=polish)
         if polish and refit:  # the tilted backs no edit so far could fix
             tgt = target[:, 0] > 0.5
             fit = refit_backs(tgt, blocks)
             moved = (fit != blocks).flatten(1).any(1).nonzero(as_tuple=True)[0]
             if len(moved):
                 blocks[moved] = polish_programs(tgt[moved], fit[moved], rounds=polish)
+        if polish and sidestep:  # fixes that have to pass a plateau first
+            blocks = sidestep_programs(target[:, 0] > 0.5, blocks, width=sidestep,
+                                       rounds=min(polish, C.SIDESTEP_ROUNDS))
         if settle:
             blocks = settle_programs(blocks, size=N)
         out = {"blocks": blocks}
@@ -287,24 +314,35 @@ class ProgramGenerator(nn.Module):
             out.update(probs=probs, args=raw)
         return out
 
-    def _retry(self, target, blocks, margin, second, *, retry: int, refine: int, polish: int) -> torch.Tensor:
-        """The ``retry`` step of :meth:`infer`: (B, K, 3, 8) -> same."""
+    def _retry(self, target, blocks, margin, second, *, retry: int, append: bool, refine: int,
+               polish: int) -> torch.Tensor:
+        """The ``retry`` and ``append`` steps of :meth:`infer`, decoded in one batch:
+        (B, K, 3, 8) -> same."""
         from img2prog.executor.refine import first_best
         from img2prog.executor.symbolic import execute
         from img2prog.metrics.shape import iou_batch
 
         tgt = target[:, 0] > 0.5
+        K, dev = margin.shape[1], blocks.device
         cur = iou_batch(tgt, execute(blocks, size=tgt.shape[-1]))
-        near = ((cur < 1) & (cur >= C.RETRY_MIN_IOU)).nonzero(as_tuple=True)[0]
-        if not near.numel():
-            return blocks
-        m, k = margin[near].topk(min(retry, margin.shape[1]), 1, largest=False)
+        near = ((cur < 1) & (cur >= C.RETRY_MIN_IOU)).nonzero(as_tuple=True)[0] if retry else cur.new_zeros(0).long()
+        m, k = margin[near].topk(min(retry, K), 1, largest=False)
         shape = near[:, None].expand_as(k)
         ok = torch.isfinite(m)  # blocks decoded: up to and including the first vacant one
         shape, k = shape[ok], k[ok]
-        force = torch.full((len(shape), margin.shape[1]), -1, dtype=torch.long, device=blocks.device)
-        force[torch.arange(len(shape), device=blocks.device), k] = second[shape, k]
-        alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False, force=force)["blocks"]
+        force = torch.full((len(shape), K), -1, dtype=torch.long, device=dev)
+        force[torch.arange(len(shape), device=dev), k] = second[shape, k]
+        extend = torch.zeros(len(shape), *blocks.shape[1:], dtype=blocks.dtype, device=dev)
+        if append:  # every shape not drawn exactly, with room for a block, goes on from its program
+            missing = (tgt & ~execute(blocks, size=tgt.shape[-1])).flatten(1).sum(1)
+            more = ((cur < 1) & (blocks[:, -1, 0, 0] == C.ID_VACANT) & (missing >= C.APPEND_MIN_MISSING)).nonzero(as_tuple=True)[0]
+            shape = torch.cat([shape, more])
+            force = torch.cat([force, torch.full((len(more), K), -1, dtype=torch.long, device=dev)])
+            extend = torch.cat([extend, blocks[more]])
+        if not len(shape):
+            return blocks
+        alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False,
+                         sidestep=0, append=False, force=force, extend=extend)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
         first = first_best(sc, shape, cur)
         won = (first < len(sc)).nonzero(as_tuple=True)[0]

@@ -42,7 +42,9 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     ``categories``, sample i from ``default_rng([seed, i])``).
 
     Returns the share of exactly right programs (equal to the label: the template's
-    program in canonical form, :func:`img2prog.data.programs.sample_blocks`), the
+    program in canonical form, :func:`img2prog.data.programs.sample_blocks`, whose
+    blocks are sorted), the same with the blocks in the order decoded and the
+    template's order (``exact_in_order``), the
     share whose execution equals the target voxel for voxel (some shapes are drawn by
     programs that the canonical form does not map to one: a seat and the support under
     it written as one part, crossing bars whose ends hide in each other), token accuracy over the
@@ -62,15 +64,19 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     model.eval()
     N = model.cfg.grid
     raw, cats = sample_blocks({c: 1.0 for c in categories}, count, seed, settle=False)
-    stats = {c: {"n": 0, "exact": 0, "voxel_exact": 0, "tok_ok": 0, "tok_n": 0, "iou": 0.0, "relabelled": 0}
-             for c in ["all", *categories]}
+    keys = ("n", "exact", "exact_in_order", "voxel_exact", "tok_ok", "tok_n", "iou", "relabelled")
+    stats = {c: dict.fromkeys(keys, 0) for c in ["all", *categories]}
     for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
         template = torch.from_numpy(raw[s:s + batch]).to(device)
         gt = settle_programs(template)  # the labels, as sample_blocks writes them
         relabelled = (gt != template).flatten(1).any(1)
         target = execute(gt, size=N)
         pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, retry=retry,
-                           settle=settle)["blocks"]
+                           settle=False)["blocks"]
+        # the canonical form sorts the blocks; the order as decoded is scored too
+        in_order = settle_programs(pred, size=N, order=False) if settle else pred
+        pred = settle_programs(pred, size=N) if settle else pred
+        ordered = (in_order == settle_programs(template, order=False)).flatten(1).all(1)
         live = live_blocks(gt)
         tok_ok = ((pred[..., 0] == gt[..., 0]) & live[..., None]).sum((1, 2))
         tok_n = live.sum(1) * C.NUM_STEPS
@@ -83,6 +89,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                 st = stats[key]
                 st["n"] += 1
                 st["exact"] += int(exact[i])
+                st["exact_in_order"] += int(ordered[i])
                 st["voxel_exact"] += int(same[i])
                 st["tok_ok"] += int(tok_ok[i])
                 st["tok_n"] += int(tok_n[i])
@@ -92,7 +99,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     out = {}
     for key, st in stats.items():
         n = max(st["n"], 1)
-        out[key] = {"shapes": st["n"], "exact": st["exact"] / n, "voxel_exact": st["voxel_exact"] / n,
+        out[key] = {"shapes": st["n"], "exact": st["exact"] / n, "exact_in_order": st["exact_in_order"] / n,
+                    "voxel_exact": st["voxel_exact"] / n,
                     "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n,
                     "labels_settled": st["relabelled"] / n}
     return out

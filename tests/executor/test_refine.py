@@ -3,10 +3,11 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, lower_hidden_tops, lower_shared_faces, merge_stacked_parts,
-                                      grid_rear_posts, polish_programs, raise_hidden_bottoms, refine_blocks, refit_backs,
-                                      retract_hidden_ends, settle_programs, square_discs, square_hidden_rectangles,
-                                      start_rotations_first,
+from img2prog.executor.refine import (drop_hidden_blocks, grid_rear_posts, lower_hidden_tops, lower_shared_faces,
+                                      merge_side_by_side_parts, merge_stacked_parts, polish_programs,
+                                      raise_hidden_bottoms, refine_blocks, refit_backs, retract_hidden_ends,
+                                      settle_programs, sidestep_programs, sort_blocks, square_discs,
+                                      square_hidden_rectangles, start_rotations_first, trim_hidden_copies,
                                       unwrap_single_loops)
 from img2prog.metrics.shape import iou_batch
 
@@ -96,7 +97,7 @@ def test_polish_drops_a_block_that_only_hurts_or_hides():
     off[0, 0, 0, 5] = 7  # and the seat one voxel narrow: polishing drops the block and fixes the seat
     assert torch.equal(polish_programs(execute(truth), off, rounds=1), truth)
     assert torch.equal(polish_programs(execute(truth), hidden), hidden)  # drawn exactly: left to settling
-    assert torch.equal(drop_hidden_blocks(hidden), truth) and torch.equal(settle_programs(hidden), truth)
+    assert torch.equal(drop_hidden_blocks(hidden), truth) and torch.equal(settle_programs(hidden), sort_blocks(truth))
     assert drop_hidden_blocks(hidden[:0]).shape == (0, 10, 3, 8)
     # a wrong block written twice: neither copy alone can go, both do
     twice = truth.clone()
@@ -137,7 +138,7 @@ def test_polish_fixes_an_argument_and_leaves_exact_and_hidden_alone():
 
 def _slow_moves(rows):
     """The edits of one program, by plain loops (the order polish_programs uses):
-    arguments, bottom faces, shared faces, start faces, the faces of loop copies, then
+    arguments, bottom faces, shared faces, start faces, panel ends, the faces of loop copies, then
     discs and squares swapped."""
     ext = set(range(1, C.ID_LINE)) | {C.ID_BACK_SUPPORT}
     out = []
@@ -150,6 +151,8 @@ def _slow_moves(rows):
                 if i != j and ri[0] in ext and rj[0] in ext and ri[1] == rj[1] + rj[4]]
         for a, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
             out += [[(r, a, -d), (r, a + 3, d)] for r, row in enumerate(rows) if row[0] in ids]
+        for side in (-1, 1):
+            out += [[(r, 1, side * d), (r, 4, d)] for r, row in enumerate(rows) if row[0] == C.ID_SIDEBOARD]
         for a, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
             for step in (0, 1):
                 found = []
@@ -262,6 +265,18 @@ def test_hidden_tops_are_lowered_and_the_drawing_kept():
     leg[0, 1, 1, 4] = 14  # [-16, -2): two layers into the top [-4, -2)
     assert torch.equal(lower_hidden_tops(leg), truth)
 
+    # beams at both ends of a bar, two voxels wide, poking into it: the bar reaches over both
+    def grid_arm(beam_t, bar_s1, bar_r1):
+        b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+        b[0, 0] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 8, 0, 0, 0, 0], [C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0],
+                                [C.ID_CHAIR_BEAM, 0, -6, -5, beam_t, 2, 1, 0]])
+        b[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0], [C.ID_HORIZONTAL_BAR, 4, bar_s1, -5, 1, bar_r1, 1, 0]])
+        return b
+
+    both = grid_arm(5, -4, 6)  # beams a1 [-6, -4) and [2, 4) up to a0 5, the bar [-4, 2) between them
+    assert torch.equal(execute(both), execute(grid_arm(4, -6, 10)))
+    assert torch.equal(lower_hidden_tops(both), grid_arm(4, -6, 10))
+
 
 def test_hidden_tops_keep_every_drawing():
     from img2prog.data.programs import sample_blocks
@@ -303,7 +318,7 @@ def test_support_feet_hidden_in_a_base_are_raised():
     base = [C.ID_BASE_SQUARE, -16, 0, 0, 2, 6, 0, 0]
     truth = one(base, [C.ID_SUPPORT_CYLINDER, -14, 0, 0, 10, 2, 0, 0])
     deep = one(base, [C.ID_SUPPORT_CYLINDER, -16, 0, 0, 12, 2, 0, 0])  # down through the base
-    assert torch.equal(raise_hidden_bottoms(deep), truth) and torch.equal(settle_programs(deep), truth)
+    assert torch.equal(raise_hidden_bottoms(deep), truth) and torch.equal(settle_programs(deep), sort_blocks(truth))
     # a side panel starting inside the seat starts on it, however deep it began
     seat = [C.ID_TOP_SQUARE, -6, 0, 0, 3, 8, 0, 0]  # a0 [-6, -3)
     panel = one(seat, [C.ID_SIDEBOARD, -3, 0, -8, 6, 7, 2, 0])
@@ -317,7 +332,7 @@ def test_bar_ends_hidden_in_other_parts_are_pulled_back():
     back = [C.ID_BACK, 0, 5, -5, 10, 2, 10, 0]  # a1 [21, 23)
     truth = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 11, 1, 0])  # a1 [10, 21): meets the back
     long = one(back, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])
-    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), truth)
+    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), sort_blocks(truth))
     # a bar running into a leg ends where the leg begins, at either end and along either axis
     back, leg = [C.ID_BACK, 0, 9, -5, 10, 2, 10, 0], [C.ID_LEG_CUBOID, -16, 4, -6, 21, 2, 2, 0]
     legged = one(back, leg, [C.ID_HORIZONTAL_BAR, 4, -6, -5, 1, 12, 1, 0])  # a1 [-6, 6), the leg [4, 6)
@@ -336,7 +351,7 @@ def test_panel_ends_hidden_in_a_back_are_pulled_back_two_at_a_time():
     truth = one(back, [C.ID_SIDEBOARD, 2, 0, -5, 3, 6, 1, 0])  # [-6, 6): one voxel into the back
     long = one(back, [C.ID_SIDEBOARD, 2, 1, -5, 3, 7, 1, 0])  # [-6, 8)
     assert torch.equal(execute(long), execute(truth))
-    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), truth)
+    assert torch.equal(retract_hidden_ends(long), truth) and torch.equal(settle_programs(long), sort_blocks(truth))
     # without a back to hide it the end is seen, and stays
     bare = long.clone()
     bare[0, 0] = 0
@@ -354,7 +369,7 @@ def test_a_face_two_parts_of_one_footprint_share_goes_down():
     # a support narrower than its base: the face is seen, and stays
     narrow = stand(3)
     narrow[0, 1, 0, 5] = 2
-    assert torch.equal(lower_shared_faces(narrow), narrow) and torch.equal(settle_programs(narrow), narrow)
+    assert torch.equal(lower_shared_faces(narrow), narrow) and torch.equal(settle_programs(narrow), sort_blocks(narrow))
 
 
 def test_stacked_parts_that_draw_as_one_become_one():
@@ -363,7 +378,7 @@ def test_stacked_parts_that_draw_as_one_become_one():
     stand = one([C.ID_BASE_CIRCLE, -16, 0, 0, 1, 5, 0, 0], [C.ID_SUPPORT_CYLINDER, -15, 0, 0, 11, 5, 0, 0])
     post = one([C.ID_SUPPORT_CYLINDER, -16, 0, 0, 12, 5, 0, 0])
     assert torch.equal(execute(stand), execute(post))
-    assert torch.equal(merge_stacked_parts(stand), post) and torch.equal(settle_programs(stand), post)
+    assert torch.equal(merge_stacked_parts(stand), post) and torch.equal(settle_programs(stand), sort_blocks(post))
     # under a part of higher ID the lower part reaches up instead: panels under bars
     def panels(*rows):
         b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
@@ -373,7 +388,7 @@ def test_stacked_parts_that_draw_as_one_become_one():
         return b
     two = panels([C.ID_SIDEBOARD, -16, 0, -10, 1, 7, 2, 0], [C.ID_HORIZONTAL_BAR, -15, -7, -10, 5, 14, 2, 0])
     tall = panels([C.ID_SIDEBOARD, -16, 0, -10, 6, 7, 2, 0])
-    assert torch.equal(execute(two), execute(tall)) and torch.equal(settle_programs(two), tall)
+    assert torch.equal(execute(two), execute(tall)) and torch.equal(settle_programs(two), sort_blocks(tall))
     # parts drawing more than either could alone stay, as do parts in different loops
     wide = stand.clone()
     wide[0, 0, 0, 5] = 7
@@ -381,6 +396,65 @@ def test_stacked_parts_that_draw_as_one_become_one():
     looped = panels([C.ID_SIDEBOARD, -16, 0, -10, 1, 7, 2, 0])
     looped[0, 1, 0] = torch.tensor([C.ID_HORIZONTAL_BAR, -15, -7, -10, 5, 14, 2, 0])
     assert torch.equal(merge_stacked_parts(looped), looped)
+    # a seat on a support one voxel narrower, side panels standing on the seat's rim:
+    # the support reaching up through the seat, the panels down to the seat's bottom
+    seat = one([C.ID_TOP_RECTANGLE, -7, -1, 0, 3, 9, 10, 0], [C.ID_SUPPORT_CUBOID, -10, -1, 0, 3, 9, 0, 0])
+    seat[0, 2, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0], [C.ID_SIDEBOARD, -4, -1, -10, 8, 9, 2, 0]])
+    column = one([C.ID_SUPPORT_CUBOID, -10, -1, 0, 6, 9, 0, 0])
+    column[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0], [C.ID_SIDEBOARD, -7, -1, -10, 11, 9, 2, 0]])
+    assert torch.equal(execute(seat), execute(column))
+    assert torch.equal(merge_stacked_parts(seat), column) and torch.equal(settle_programs(seat), sort_blocks(column))
+
+
+def test_parts_side_by_side_that_draw_as_one_become_one():
+    back = [C.ID_BACK, 0, 3, -5, 11, 3, 10, 1]  # a1 [3, 6), tilted by one
+    split = one([C.ID_BACK, 0, 3, -5, 11, 2, 10, 1], [C.ID_BACK, 0, 5, -5, 11, 1, 10, 1])
+    overlap = one([C.ID_BACK, 0, 4, -5, 11, 2, 10, 1], [C.ID_BACK, 0, 3, -5, 11, 2, 10, 1])
+    for two in (split, overlap):
+        assert torch.equal(execute(two), execute(one(back)))
+        assert torch.equal(merge_side_by_side_parts(two), one(back)) and torch.equal(settle_programs(two), one(back))
+    # along a2, in the same loops
+    bars = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    bars[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 9, 0, 0, 0, 0], [C.ID_HORIZONTAL_BAR, -8, -6, -6, 1, 1, 4, 0]])
+    bars[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 9, 0, 0, 0, 0], [C.ID_HORIZONTAL_BAR, -8, -6, -2, 1, 1, 8, 0]])
+    want = torch.zeros_like(bars)
+    want[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 9, 0, 0, 0, 0], [C.ID_HORIZONTAL_BAR, -8, -6, -6, 1, 1, 12, 0]])
+    assert torch.equal(merge_side_by_side_parts(bars), want)
+    # a gap between them, another height, or other loops: they stay
+    gap = one([C.ID_BACK, 0, 3, -5, 11, 2, 10, 1], [C.ID_BACK, 0, 6, -5, 11, 1, 10, 1])
+    high = one([C.ID_BACK, 0, 3, -5, 11, 2, 10, 1], [C.ID_BACK, 1, 5, -5, 10, 1, 10, 1])
+    looped = bars.clone()
+    looped[0, 1, 0, 3] = 10
+    for keep in (gap, high, looped):
+        assert torch.equal(merge_side_by_side_parts(keep), keep)
+
+
+def test_copies_that_draw_nothing_are_trimmed():
+    loop = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    loop[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 3, 0, 0, 12, 0, 0, 0], [C.ID_LEG_CUBOID, -11, -7, -7, 5, 1, 2, 0]])
+    want = loop.clone()
+    want[0, 0, 0, 1] = 2  # the third copy, a2 [17, 19) past the grid's end, draws nothing
+    assert torch.equal(execute(loop), execute(want))
+    assert torch.equal(trim_hidden_copies(loop), want) and torch.equal(settle_programs(loop), want)
+    assert torch.equal(trim_hidden_copies(want), want)
+
+
+def test_blocks_are_sorted_by_the_part_they_draw():
+    legs = [[C.ID_TRANSLATE, 2, 0, 9, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -16, -6, -6, 10, 2, 2, 0], [0] * 8]
+    top = [[C.ID_TOP_SQUARE, -6, 0, 0, 2, 8, 0, 0], [0] * 8, [0] * 8]
+    back = [[C.ID_BACK, -4, 5, -6, 14, 2, 12, 1], [0] * 8, [0] * 8]
+    b = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    b[0, :3] = torch.tensor([back, legs, top])
+    b[1, 1:4] = torch.tensor([legs, top, back])  # a vacant block first
+    want = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    want[0, :3] = torch.tensor([top, legs, back])
+    got = sort_blocks(b)
+    assert torch.equal(got, torch.cat([want, want])) and torch.equal(execute(got), execute(b))
+    # blocks of one part: by their rows, value by value
+    two = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    two[0, 0, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, 4, -6, 10, 2, 2, 0])
+    two[0, 1, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, -6, -6, 10, 2, 2, 0])
+    assert torch.equal(sort_blocks(two)[0, :2], two[0, [1, 0]])
 
 
 def test_rear_posts_beside_a_back_become_a_leg_grid_under_a_full_back():
@@ -396,7 +470,7 @@ def test_rear_posts_beside_a_back_become_a_leg_grid_under_a_full_back():
     grid[0, 1] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 15, 0, 0, 0, 0], pair, [C.ID_LEG_CUBOID, -12, -8, -10, 9, 1, 2, 0]])
     grid[0, 2, 0] = torch.tensor([C.ID_BACK, -1, 7, -10, 14, 1, 20, 0])
     assert torch.equal(execute(posts), execute(grid))
-    assert torch.equal(grid_rear_posts(posts), grid) and torch.equal(settle_programs(posts), grid)
+    assert torch.equal(grid_rear_posts(posts), grid) and torch.equal(settle_programs(posts), sort_blocks(grid))
     # posts that show below the back (a gap over the seat) stay posts
     gap = posts.clone()
     gap[0, 3, 0, 1], gap[0, 3, 0, 4] = 1, 12
@@ -428,26 +502,29 @@ def test_rectangles_with_hidden_long_sides_are_written_as_squares():
     square = panels.clone()
     square[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -6, 0, 0, 2, 6, 0, 0])
     assert torch.equal(execute(seat), execute(square))
-    assert torch.equal(square_hidden_rectangles(seat), square) and torch.equal(settle_programs(seat), square)
+    assert torch.equal(square_hidden_rectangles(seat), square) and torch.equal(settle_programs(seat), sort_blocks(square))
     alone = seat.clone()
     alone[0, 1] = 0
     assert torch.equal(square_hidden_rectangles(alone), alone)  # its sides seen: it stays
 
 
-def test_loops_of_one_copy_are_unwrapped():
+def test_loops_of_one_copy_or_a_zero_step_are_unwrapped():
     body = [C.ID_CHAIR_BEAM, -2, -10, -10, 4, 2, 2, 0]
     loop = [C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0]
     single = [C.ID_TRANSLATE, 1, 0, 17, 0, 0, 0, 0]
-    b = torch.zeros(3, 10, 3, 8, dtype=torch.long)
+    still = [C.ID_TRANSLATE, 3, 0, 0, 0, 0, 0, 0]  # three copies in one place
+    b = torch.zeros(5, 10, 3, 8, dtype=torch.long)
     b[0, 0, :3] = torch.tensor([single, loop, body])
     b[1, 0, :3] = torch.tensor([loop, single, body])
     b[2, 0, :2] = torch.tensor([single, body])
+    b[3, 0, :3] = torch.tensor([loop, still, body])
+    b[4, 0, :2] = torch.tensor([still, body])
     want = torch.zeros_like(b)
-    want[:2, 0, :2] = torch.tensor([loop, body])
-    want[2, 0, 0] = torch.tensor(body)
+    want[[0, 1, 3], 0, :2] = torch.tensor([loop, body])
+    want[[2, 4], 0, 0] = torch.tensor(body)
     got = unwrap_single_loops(b)
     assert torch.equal(got, want) and torch.equal(execute(got), execute(b))
-    assert torch.equal(settle_programs(b), want)
+    assert torch.equal(settle_programs(b), sort_blocks(want))
 
 
 def star(n, end):
@@ -514,3 +591,45 @@ def test_part_boxes_hold_every_voxel_the_part_draws():
         assert bool((where >= box[q, :3]).all() and (where < box[q, 3:]).all()), parts[q]
     kinds = set(parts[:, 0].tolist())
     assert kinds & C.DISCS and C.ID_BACK in kinds and kinds & C.CORNER_CUBOIDS  # all kinds were checked
+
+
+def test_polish_moves_one_end_of_a_panel_by_two():
+    truth = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    truth[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0])
+    truth[0, 1, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 13, 0, 0, 0])
+    truth[0, 1, 1] = torch.tensor([C.ID_SIDEBOARD, -2, -3, -8, 6, 4, 2, 0])  # a1 [-7, 1)
+    target = execute(truth)
+    for ds, dr in ((1, 1), (-1, 1), (1, -1), (-1, -1)):  # one a1 end two voxels off
+        off = truth.clone()
+        off[0, 1, 1, 2] += ds
+        off[0, 1, 1, 5] += dr
+        assert torch.equal(polish_programs(target, off, rounds=1), truth), (ds, dr)
+
+
+def _table_with_lockers(panel_r2, panel_step, locker_s2, locker_r2, locker_step):
+    """A table: a top, a pair of side panels along a2, and a pair of lockers inside them."""
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    b[0, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, 4, 0, 0, 2, 10, 11, 0])
+    b[0, 1, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, panel_step, 0, 0, 0])
+    b[0, 1, 1] = torch.tensor([C.ID_SIDEBOARD, -6, 0, -10, 10, 10, panel_r2, 0])
+    b[0, 2, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, locker_step, 0, 0, 0])
+    b[0, 2, 1] = torch.tensor([C.ID_LOCKER, -6, -10, locker_s2, 10, 19, locker_r2, 0])
+    return b
+
+
+def test_sidestep_passes_a_plateau_polish_cannot():
+    # The panels are one voxel too thick where the lockers meet them, the lockers one
+    # voxel short: the lockers' outer faces have to move out under the panels (no
+    # change to the drawing) before the panels' inner faces can move in.
+    truth = _table_with_lockers(1, 19, -9, 5, 13)
+    off = _table_with_lockers(2, 18, -8, 4, 12)
+    target = execute(truth)
+    polished = polish_programs(target, off)
+    assert not torch.equal(execute(polished), target)
+    fixed = sidestep_programs(target, polished)
+    assert torch.equal(execute(fixed), target)
+    assert torch.equal(sidestep_programs(target, polished, width=0), polished)
+    assert torch.equal(sidestep_programs(target, truth), truth)  # exact programs are left alone
+    # batches: shapes are independent
+    both = sidestep_programs(torch.cat([target, target]), torch.cat([polished, truth]))
+    assert torch.equal(both[0], fixed[0]) and torch.equal(both[1], truth[0])

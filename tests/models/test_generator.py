@@ -169,3 +169,24 @@ def test_forced_first_tokens():
     force[:3, 1] = C.ID_VACANT
     got = model.infer(target, force=force, settle=False)["blocks"]
     assert bool((got[:, 0, 0, 0] == C.ID_TOP_SQUARE).all()) and bool((got[:3, 1:] == 0).all())
+
+
+def test_extend_keeps_the_given_blocks_and_draws_one_more():
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY).eval()
+    prefix = batch(4, seed=5)
+    n = (prefix[:, :, 0, 0] != C.ID_VACANT).sum(1)
+    prefix[0, 1:] = 0  # one block given
+    n[0] = 1
+    target = execute(batch(4, seed=5), size=16).unsqueeze(1).float()
+    got = model.infer(target, settle=False, extend=prefix)["blocks"]
+    for i in range(4):
+        k = int(n[i])
+        assert torch.equal(got[i, :k], prefix[i, :k]), i
+        if k < 10:
+            assert int(got[i, k, 0, 0]) not in (C.ID_VACANT, C.ID_END), i
+    # appending (with polish) only ever raises the IoU of the drawing
+    whole = lambda b: iou_batch(target[:, 0] > 0.5, execute(b, size=16))  # noqa: E731
+    base = model.infer(target, polish=2, append=False, settle=False)["blocks"]
+    more = model.infer(target, polish=2, append=True, settle=False)["blocks"]
+    assert bool((whole(more) >= whole(base) - 1e-6).all())
