@@ -244,13 +244,16 @@ def cmd_train(a) -> int:
 REFINE_HELP = (f"second choices tried for K argument slots per block, kept when they raise the IoU with "
                f"the input (0: the network alone; default {C.REFINE_SLOTS})")
 POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a face moved), each kept when it "
-               f"raises the IoU with the input (0: none; default {C.POLISH_ROUNDS})")
+               "raises the IoU with the input; with it, shapes still not drawn exactly are also decoded on by one "
+               "more block, their tilted backs refitted and their programs polished again from edits that keep "
+               f"the IoU (0: none of these; default {C.POLISH_ROUNDS})")
 RETRY_HELP = (f"then decode shapes not drawn exactly (IoU >= {C.RETRY_MIN_IOU}) again, once for each of their B least "
               "certain blocks with its first token set to the second choice; the best drawing is kept when it "
               f"raises the IoU (0: none; default {C.RETRY_BLOCKS})")
 SETTLE_HELP = ("keep the program as the network and the search wrote it (default: its canonical form, as template "
-               "labels are written: hidden blocks dropped, hidden faces moved to where parts meet, a face two parts "
-               "of one footprint share lowered, rotations started at their least angle; the drawing unchanged)")
+               "labels are written: blocks sorted, hidden blocks dropped, hidden faces moved to where parts meet, "
+               "a face two parts of one footprint share lowered, parts that draw as one merged, rotations started "
+               "at their least angle; the drawing unchanged)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -54,7 +54,6 @@ SIDESTEP_WIDTH: int = 8
 SIDESTEP_ROUNDS: int = 3
 """Sideways edits (the IoU kept) per shape that polishing left short, and the polish
 rounds after each (:func:`img2prog.executor.refine.sidestep_programs`)."""
-APPEND_MIN_MISSING: int = 0
 POLISH_REACH: int = 2
 """Polishing edits only parts within this many voxels of a wrong voxel."""
 BACK_REFIT: tuple[int, int, int, int] = (2, 3, 4, 2)

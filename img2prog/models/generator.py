@@ -334,11 +334,11 @@ class ProgramGenerator(nn.Module):
         force[torch.arange(len(shape), device=dev), k] = second[shape, k]
         extend = torch.zeros(len(shape), *blocks.shape[1:], dtype=blocks.dtype, device=dev)
         if append:  # every shape not drawn exactly, with room for a block, goes on from its program
-            missing = (tgt & ~execute(blocks, size=tgt.shape[-1])).flatten(1).sum(1)
-            more = ((cur < 1) & (blocks[:, -1, 0, 0] == C.ID_VACANT) & (missing >= C.APPEND_MIN_MISSING)).nonzero(as_tuple=True)[0]
-            shape = torch.cat([shape, more])
-            force = torch.cat([force, torch.full((len(more), K), -1, dtype=torch.long, device=dev)])
-            extend = torch.cat([extend, blocks[more]])
+            more = ((cur < 1) & (blocks[:, -1, 0, 0] == C.ID_VACANT)).nonzero(as_tuple=True)[0]
+            # first: of two drawings as good, the one going on from the program wins
+            shape = torch.cat([more, shape])
+            force = torch.cat([torch.full((len(more), K), -1, dtype=torch.long, device=dev), force])
+            extend = torch.cat([blocks[more], extend])
         if not len(shape):
             return blocks
         alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False,
