@@ -120,3 +120,15 @@ def test_shipped_neural_executor_draws_held_out_blocks():
     res = evaluate_executor(model, count=200, seed=31337)
     # 30,000 held-out blocks: 0.974 / 0.931 when shipped
     assert res["single"]["iou"] >= 0.93 and res["compound"]["iou"] >= 0.85 and res["empty"]["iou"] == 1.0
+
+
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_evaluation_reports_both_orders():
+    from img2prog.inference import load_generator
+    from img2prog.training.generator import evaluate_generator
+
+    res = evaluate_generator(load_generator(), count=16, refine=6, polish=8, retry=4)
+    assert set(res) == {"all", "table", "chair"} and res["all"]["shapes"] == 16
+    for key in ("exact", "exact_in_order", "voxel_exact", "token_accuracy", "iou", "labels_settled"):
+        assert 0.0 <= res["all"][key] <= 1.0, key
+    assert res["all"]["exact"] >= 0.9 and res["all"]["voxel_exact"] >= res["all"]["exact"]

@@ -293,18 +293,16 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
     blocks = blocks.clone()
     if not B:
         return blocks
-    # Block k can go exactly when no voxel is drawn by k alone: one pass over the
-    # blocks drawn one by one, a per-voxel count of the blocks drawing it.
+    # Block k can go exactly when no voxel is drawn by k alone: the blocks drawn one
+    # by one, bit-packed, each against the OR of the others.
     live = blocks[:, :, 0, 0] != C.ID_VACANT
-    each = torch.zeros(B, K, size ** 3, dtype=torch.bool, device=blocks.device)
-    each[live] = execute(blocks[live].unsqueeze(1), size=size).flatten(1)
+    if not bool(live.any()):
+        return blocks
+    words = _bits(execute(blocks[live].unsqueeze(1), size=size, packed=True), packed=True)
+    each = words.new_zeros(B, K, words.shape[1])
+    each[live] = words
     for _ in range(K):
-        bytes_ = each.view(torch.uint8)
-        cover = bytes_[:, 0].clone()
-        for j in range(1, K):
-            cover += bytes_[:, j]
-        # any() over bytes read eight at a time (bool reductions are slow on CPU)
-        alone = (bytes_ & (cover == 1).view(torch.uint8)[:, None]).view(B, K, -1).view(torch.int64).ne(0).any(2)
+        alone = (each & ~_rest_bits(each)).ne(0).any(2)
         hidden = ~alone & (blocks[:, :, 0, 0] != C.ID_VACANT)
         b = hidden.any(1).nonzero(as_tuple=True)[0]
         if not len(b):
@@ -996,6 +994,16 @@ _BOXES = C.CORNER_CUBOIDS | C.CENTRED_RECTANGLES | C.CENTRED_SQUARES | C.DISCS |
 :func:`merge_stacked_parts` may merge."""
 
 
+def _same_loops(sub: torch.Tensor, s: torch.Tensor, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Rows ``i``, ``j`` (flattened K * 3) of programs ``sub[s]`` (B, K, 3, 8) -> bool:
+    in different blocks, at the same step, with the same loops around both (equal
+    header rows before the body)."""
+    ki, kj, step = i // C.NUM_STEPS, j // C.NUM_STEPS, i % C.NUM_STEPS
+    steps = torch.arange(C.NUM_STEPS, device=sub.device)
+    head = ((sub[s, ki] == sub[s, kj]).all(-1) | (steps[None, :] >= step[:, None])).all(1)
+    return (ki != kj) & (step == j % C.NUM_STEPS) & head
+
+
 @torch.no_grad()
 def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
@@ -1024,16 +1032,13 @@ def merge_stacked_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     blocks = blocks.clone()
     drawn = execute(blocks, size=size) if drawn is None else drawn
     todo = torch.arange(B, device=dev)
-    steps = torch.arange(C.NUM_STEPS, device=dev)
     for _ in range(K):
         sub = blocks[todo]
         rows = sub.view(len(todo), -1, C.ROW_WIDTH)
         s, i, j = _stacked(rows).nonzero(as_tuple=True)
-        ki, kj, step = i // C.NUM_STEPS, j // C.NUM_STEPS, i % C.NUM_STEPS
-        # the same loops around both: equal header rows before equal body steps
-        head = ((sub[s, ki] == sub[s, kj]).all(-1) | (steps[None, :] >= step[:, None])).all(1)
-        ok = (ki != kj) & (step == j % C.NUM_STEPS) & head
-        s, i, j, ki, kj = s[ok], i[ok], j[ok], ki[ok], kj[ok]
+        ok = _same_loops(sub, s, i, j)
+        s, i, j = s[ok], i[ok], j[ok]
+        ki, kj = i // C.NUM_STEPS, j // C.NUM_STEPS
         # only boxes within a voxel of each other's footprint can draw as one (a third
         # part may hide a one-voxel difference): the rest are not executed
         ri, rj = rows[s, i], rows[s, j]
@@ -1103,7 +1108,6 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     blocks = blocks.clone()
     drawn = execute(blocks, size=size) if drawn is None else drawn
     todo = torch.arange(B, device=dev)
-    steps = torch.arange(C.NUM_STEPS, device=dev)
     R = K * C.NUM_STEPS
     later = torch.ones(R, R, dtype=torch.bool, device=dev).triu(1)
     for _ in range(K):
@@ -1119,10 +1123,9 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
             touch = (a[:, :, None] <= b[:, None, :]) & (a[:, None, :] <= b[:, :, None])
             ok = eq & touch & _id_mask(rows[..., 0], ids)[:, :, None] & later
             s, i, j = ok.nonzero(as_tuple=True)
-            ki, kj, step = i // C.NUM_STEPS, j // C.NUM_STEPS, i % C.NUM_STEPS
-            head = ((sub[s, ki] == sub[s, kj]).all(-1) | (steps[None, :] >= step[:, None])).all(1)
-            keep = (ki != kj) & (step == j % C.NUM_STEPS) & head
-            s, i, j, kj = s[keep], i[keep], j[keep], kj[keep]
+            keep = _same_loops(sub, s, i, j)
+            s, i, j = s[keep], i[keep], j[keep]
+            kj = j // C.NUM_STEPS
             if not len(s):
                 continue
             n = torch.arange(len(s), device=dev)

@@ -99,6 +99,8 @@ def test_polish_drops_a_block_that_only_hurts_or_hides():
     assert torch.equal(polish_programs(execute(truth), hidden), hidden)  # drawn exactly: left to settling
     assert torch.equal(drop_hidden_blocks(hidden), truth) and torch.equal(settle_programs(hidden), sort_blocks(truth))
     assert drop_hidden_blocks(hidden[:0]).shape == (0, 10, 3, 8)
+    empty = torch.zeros(2, 10, 3, 8, dtype=torch.long)  # programs of vacant blocks only
+    assert torch.equal(drop_hidden_blocks(empty), empty)
     # a wrong block written twice: neither copy alone can go, both do
     twice = truth.clone()
     twice[0, 2, 0] = twice[0, 3, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, 10, 10, 3, 2, 2, 0])
