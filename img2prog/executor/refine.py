@@ -1,6 +1,6 @@
 """Program search around the generator's output, scored by the symbolic executor.
 
-Three steps, in the order inference runs them:
+The steps, in the order inference runs them:
 
 * :func:`refine_blocks`, while decoding: a generator's tokens are nearly always right;
   what breaks a program is an argument off by a voxel (measured: 87% of the wrong
@@ -14,10 +14,15 @@ Three steps, in the order inference runs them:
   (an argument, a bottom or start face, a face two parts share) and block drops.  It fixes what
   a block-by-block search cannot: a seat one layer too thick over a support one
   layer too short, blocks a generator adds because it did not stop.
+* :func:`refit_backs` and :func:`sidestep_programs`, on programs still not drawing
+  their target: a tilted back's tilt, height and bottom face changed together, and
+  polishing again from edits that keep the IoU (a plateau hill climbing cannot cross).
+  (Retrying and appending decode again: ``ProgramGenerator.infer``.)
 * :func:`settle_programs`: of the programs drawing the same voxels, one canonical
-  program, the form template labels are given: hidden blocks dropped, hidden faces
-  moved to where parts meet, the face two parts of one footprint share lowered,
-  rotations started at their least angle.  The drawing never changes.
+  program, the form template labels are given: blocks sorted, hidden blocks dropped,
+  hidden faces moved to where parts meet, the face two parts of one footprint share
+  lowered, parts that draw as one merged, rotations started at their least angle.
+  The drawing never changes.
 """
 from __future__ import annotations
 
