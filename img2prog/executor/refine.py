@@ -1154,6 +1154,62 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                            drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write the corners of a frame of parts as the parts' that run along a2.
+
+    A rectangle of four bars draws the same whichever pair holds the corners.  For
+    every corner-anchored part ``j`` starting along a1 where a part ``i`` starts and
+    along a2 where ``i`` ends (a bar across the end of another), ``i`` gives up its a1
+    ends ``(s1 + w, r1 - 2 w)`` (or its start alone) to ``j``, which reaches over
+    ``i``'s width ``v`` at both of its ends ``(s2 - v, r2 + 2 v)`` (or its start alone);
+    kept when the drawing is the same.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    corner = _id_mask(rows[..., 0], C.CORNER_CUBOIDS)
+    s1, s2, r1, r2 = rows[..., 2], rows[..., 3], rows[..., 5], rows[..., 6]
+    meet = corner[:, :, None] & corner[:, None, :] & (s1[:, :, None] == s1[:, None, :])
+    meet &= s2[:, None, :] == (s2 + r2)[:, :, None]  # (B, i, j): j starts along a2 where i ends
+    b, i, j = meet.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    w, v = r1[b, j], r2[b, i]
+    ok = r1[b, i] > 2 * w
+    b, i, j, w, v = b[ok], i[ok], j[ok], w[ok], v[ok]
+    cands = []
+    for ends in (2, 1):  # both ends, then the start alone
+        c = rows[b].clone()
+        n = torch.arange(len(b), device=dev)
+        c[n, i, 2] += w
+        c[n, i, 5] -= ends * w
+        c[n, j, 3] -= v
+        c[n, j, 6] += ends * v
+        cands.append(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH))
+    cand, own = torch.stack(cands, 1).flatten(0, 1), b.repeat_interleave(2)
+    if not len(cand):
+        return blocks
+    same = _draws_as(cand, drawn[own], size=size)
+    first = first_best(same.float(), own, torch.zeros(B, device=dev))
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[first[won]]
+    return blocks
+
+
+@torch.no_grad()
 def grid_rear_posts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                     drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write rear legs that run up as back posts, beside a back as wide as the gap
@@ -1350,8 +1406,9 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     no input could tell them apart.  :func:`drop_hidden_blocks`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`square_hidden_rectangles`,
     :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`grid_rear_posts`, :func:`square_discs`, :func:`trim_hidden_copies`,
-    :func:`unwrap_single_loops`, :func:`start_rotations_first`, and with ``order``,
+    :func:`merge_side_by_side_parts`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`,
+    :func:`square_discs`, :func:`trim_hidden_copies`, :func:`unwrap_single_loops`,
+    :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
     blocks, the order decides).  ``order=False`` keeps the blocks in the order written
     (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""
@@ -1372,6 +1429,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
+        b = give_corners_to_a2_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)

@@ -3,12 +3,12 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, grid_rear_posts, lower_hidden_tops, lower_shared_faces,
-                                      merge_side_by_side_parts, merge_stacked_parts, polish_programs,
-                                      raise_hidden_bottoms, refine_blocks, refit_backs, retract_hidden_ends,
-                                      settle_programs, sidestep_programs, sort_blocks, square_discs,
-                                      square_hidden_rectangles, start_rotations_first, trim_hidden_copies,
-                                      unwrap_single_loops)
+from img2prog.executor.refine import (drop_hidden_blocks, give_corners_to_a2_bars, grid_rear_posts,
+                                      lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
+                                      merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
+                                      refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
+                                      sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
+                                      trim_hidden_copies, unwrap_single_loops)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -635,3 +635,25 @@ def test_sidestep_passes_a_plateau_polish_cannot():
     # batches: shapes are independent
     both = sidestep_programs(torch.cat([target, target]), torch.cat([polished, truth]))
     assert torch.equal(both[0], fixed[0]) and torch.equal(both[1], truth[0])
+
+
+def test_frame_corners_go_to_the_bars_along_a2():
+    def frame(a1_s1, a1_r1, a2_s2, a2_r2):
+        """Two bars along a1 (a loop along a2) and two along a2 (a loop along a1)."""
+        b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+        b[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0],
+                                    [C.ID_HORIZONTAL_BAR, 9, a1_s1, -6, 1, a1_r1, 3, 0]])
+        b[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 15, 0, 0, 0, 0],
+                                    [C.ID_HORIZONTAL_BAR, 9, -8, a2_s2, 1, 1, a2_r2, 0]])
+        return b
+
+    long_a1 = frame(-8, 16, -3, 6)  # the a1 bars hold the corners
+    long_a2 = frame(-7, 14, -6, 12)
+    assert torch.equal(execute(long_a1), execute(long_a2))
+    assert torch.equal(give_corners_to_a2_bars(long_a1), long_a2)
+    assert torch.equal(give_corners_to_a2_bars(long_a2), long_a2)
+    assert torch.equal(settle_programs(long_a1), settle_programs(long_a2))
+    # bars that only meet (a gap at the far corner): the drawing would change, they stay
+    open_ = long_a1.clone()
+    open_[0, 1, 0, 3] = 14
+    assert torch.equal(give_corners_to_a2_bars(open_), open_)
