@@ -430,10 +430,9 @@ def _iou_packed(words: torch.Tensor, progs: torch.Tensor, shape: torch.Tensor, *
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import count_bits
 
-    N = size
     out = torch.empty(len(progs), device=progs.device)
     for s in range(0, len(progs), chunk):
-        occ = _bits(execute(progs[s:s + chunk], size=N, packed=True), packed=True)
+        occ = _bits(execute(progs[s:s + chunk], size=size, packed=True), packed=True)
         t = words.index_select(0, shape[s:s + chunk])
         out[s:s + chunk] = count_bits(occ & t) / count_bits(occ | t).clamp(min=1)
     return out
