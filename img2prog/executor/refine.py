@@ -45,6 +45,16 @@ def _draws_as(programs: torch.Tensor, drawn: torch.Tensor, *, size: int) -> torc
     return (execute(programs, size=size) == drawn).flatten(1).all(1)
 
 
+def _first_same(cand: torch.Tensor, owner: torch.Tensor, drawn: torch.Tensor, groups: int, *,
+                size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Candidates (M, K, 3, 8) of groups ``owner`` (M,), each to draw its ``drawn``
+    (M, N, N, N): the groups where one does, and the first such candidate of each."""
+    same = _draws_as(cand, drawn, size=size)
+    first = first_best(same.float(), owner, torch.zeros(groups, device=cand.device))
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    return won, first[won]
+
+
 @torch.no_grad()
 def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tensor,
                   moves: torch.Tensor) -> torch.Tensor:
@@ -476,7 +486,8 @@ def _edit_round(words: torch.Tensor, target: torch.Tensor, blocks: torch.Tensor,
     touch = (each & near).ne(0).any(2)  # (L, K)
     mv = _moves(blocks[live])
     rows = blocks[live].reshape(L, -1, C.ROW_WIDTH)
-    keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
+    loops = _id_mask(rows[mv[:, 0], mv[:, 1], 0], (C.ID_TRANSLATE, C.ID_ROTATE))
+    keep = touch[mv[:, 0], mv[:, 1] // C.NUM_STEPS] | loops
     b3 = mv[:, 7].clamp(min=0) // C.NUM_STEPS
     keep |= (mv[:, 7] >= 0) & touch[mv[:, 0], b3]
     mv = mv[keep]
@@ -700,10 +711,8 @@ def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn) ->
         edit(row)
     cand[n, r] = row
     cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-    same = _draws_as(cand, drawn[b], size=size)
-    first = first_best(same.float(), b, torch.zeros(B, device=blocks.device))
-    won = (first < len(b)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[first[won]]
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    blocks[won] = cand[pick]
     return blocks
 
 
@@ -773,8 +782,9 @@ def _tilted_bounds(rows: torch.Tensor) -> torch.Tensor:
 def _move_hidden_faces(blocks, *, ids, face: str, coverers, size: int, rounds: int, drawn=None):
     """Move the top (``t - 1``), bottom (``h + 1, t - 1``), side (``s + 1, r - 1`` or
     ``r - 1`` along a1 or a2) or centred part's +a1 end (``a1 - 1, r1 - 1``) faces of the
-    parts ``ids`` in (:data:`_FACE_EDITS`) while the drawing stays the same; only faces that a part of ``coverers`` (None: any) may hide
-    are tried.  Returns the programs and their drawing."""
+    parts ``ids`` in (:data:`_FACE_EDITS`) while the drawing stays the same; only faces
+    that a part of ``coverers`` (None: any) may hide are tried.  Returns the programs
+    and their drawing."""
     from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
@@ -932,12 +942,10 @@ def _lower_and_recover(blocks, drawn, *, ids, size, rounds):
             on = sl >= 0
             cand[n[on], j[on], 1 + sl[on]] += d[on]
         cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-        same = _draws_as(cand, drawn[todo[s]], size=size)
-        if not bool(same.any()):
+        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)  # the first that draws the same
+        if not len(won):
             break
-        first = first_best(same.float(), s, torch.zeros(len(todo), device=dev))  # the first that draws the same
-        won = (first < len(cand)).nonzero(as_tuple=True)[0]
-        blocks[todo[won]] = cand[first[won]]
+        blocks[todo[won]] = cand[pick]
         todo = todo[won]
     return blocks
 
@@ -983,12 +991,10 @@ def lower_shared_faces(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         cand[n, i, 4] += 1
         cand[n, j, 4] -= 1
         cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-        same = _draws_as(cand, drawn[todo[s]], size=size)
-        if not bool(same.any()):
+        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)  # the first that draws the same
+        if not len(won):
             break
-        first = first_best(same.float(), s, torch.zeros(len(todo), device=dev))  # the first that draws the same
-        won = (first < len(s)).nonzero(as_tuple=True)[0]
-        blocks[todo[won]] = cand[first[won]]
+        blocks[todo[won]] = cand[pick]
         todo = todo[won]
     return blocks
 
@@ -1142,12 +1148,10 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         if not cands:
             break
         cand, own = torch.cat(cands), torch.cat(owner)
-        same = _draws_as(cand, drawn[todo[own]], size=size)
-        if not bool(same.any()):
+        won, pick = _first_same(cand, own, drawn[todo[own]], len(todo), size=size)  # the first that draws the same
+        if not len(won):
             break
-        first = first_best(same.float(), own, torch.zeros(len(todo), device=dev))
-        won = (first < len(cand)).nonzero(as_tuple=True)[0]
-        blocks[todo[won]] = cand[first[won]]
+        blocks[todo[won]] = cand[pick]
         todo = todo[won]
     return blocks
 
@@ -1201,10 +1205,8 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     cand, own = torch.stack(cands, 1).flatten(0, 1), b.repeat_interleave(2)
     if not len(cand):
         return blocks
-    same = _draws_as(cand, drawn[own], size=size)
-    first = first_best(same.float(), own, torch.zeros(B, device=dev))
-    won = (first < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[first[won]]
+    won, pick = _first_same(cand, own, drawn[own], B, size=size)
+    blocks[won] = cand[pick]
     return blocks
 
 
@@ -1294,12 +1296,10 @@ def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds:
         cand = rows[s].clone()
         cand[torch.arange(len(s), device=blocks.device), r, 1] -= 1
         cand = cand.view(-1, *blocks.shape[1:])
-        same = _draws_as(cand, drawn[todo[s]], size=size)
-        if not bool(same.any()):
+        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)  # the first that draws the same
+        if not len(won):
             break
-        first = first_best(same.float(), s, torch.zeros(len(todo), device=blocks.device))
-        won = (first < len(s)).nonzero(as_tuple=True)[0]
-        blocks[todo[won]] = cand[first[won]]
+        blocks[todo[won]] = cand[pick]
         todo = todo[won]
     return blocks
 
