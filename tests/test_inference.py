@@ -110,6 +110,28 @@ def test_shipped_generator_retry_finds_a_missed_part():
     assert bool((before < 1).all()) and bool((after > before).all()) and float(after[1]) == 1.0
 
 
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
+    # held-out shape 946: refining grows the side panels over the lockers' voxels, which no
+    # later edit undoes; the network's own decoding draws the desk exactly
+    import torch
+
+    from img2prog.core import constants as C
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+    from img2prog.inference import load_generator
+
+    model = load_generator()
+    raw = sample_blocks({"table": 1.0, "chair": 1.0}, 947, [1_000_003], settle=False)[0]  # the evaluation's
+    truth = settle_programs(torch.from_numpy(raw[946:]))
+    target = execute(truth).unsqueeze(1).float()
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert torch.equal(got, truth)
+    monkeypatch.setattr(C, "RETRY_UNREFINED", False)
+    assert not torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+
+
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")
 def test_shipped_neural_executor_draws_held_out_blocks():
     from img2prog.inference import load_neural_executor

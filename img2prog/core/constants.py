@@ -44,6 +44,11 @@ token, for a shape polishing left near its input
 RETRY_MIN_IOU: float = 0.9
 """Only shapes drawn at least this well are retried: a near miss is a part missed,
 added or mistaken; an input far from every program gains little from a second choice."""
+RETRY_UNREFINED: bool = True
+"""Retrying also decodes, without refinement, the shapes not drawn exactly whose first
+decoding refinement changed.  Refinement judges a block alone, before the later blocks
+are drawn: a panel grown over a later part's voxels raises the IoU then and costs it in
+the end."""
 POLISH_ROUNDS: int = 8
 """Default of ``--polish``: whole-program edits tried, one after another, per shape
 (:func:`img2prog.executor.refine.polish_programs`)."""

@@ -165,7 +165,7 @@ class ProgramGenerator(nn.Module):
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
               polish: int = 0, retry: int = 0, settle: bool = True, refit: bool = True,
               sidestep: int = C.SIDESTEP_WIDTH, append: bool = True, force: torch.Tensor | None = None,
-              extend: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+              extend: torch.Tensor | None = None, refine_rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
 
         Args:
@@ -186,7 +186,10 @@ class ProgramGenerator(nn.Module):
                 block's first token set to the network's second choice (a block
                 missed, a block added where the program should stop, a wrong part),
                 refined and polished alike; the best drawing is kept when it raises
-                the IoU.
+                the IoU.  Those whose first decoding refinement changed are also
+                decoded and polished without it (``C.RETRY_UNREFINED``): refining
+                judges a block before the later ones are drawn, and can grow it over
+                their voxels.
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.
@@ -208,6 +211,7 @@ class ProgramGenerator(nn.Module):
                 leading blocks are taken as written, and the block after them is
                 decoded with a first token that is not vacant (a block the program
                 missed), the rest as usual.
+            refine_rows: (B,) bool, the shapes to refine (default: all of them).
 
         Returns:
             ``blocks`` (B, K, 3, 8) int64 (rounded arguments), and with ``soft``
@@ -222,11 +226,14 @@ class ProgramGenerator(nn.Module):
         g = str(self.cfg.grid)
         check_shape(target, ["B", "1", g, g, g], name="target")
         B, N, dev = target.shape[0], target.shape[-1], target.device
+        if refine_rows is not None:
+            check_shape(refine_rows, [str(B)], name="refine_rows")
         K = self.cfg.blocks
         blocks = torch.zeros(B, K, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=dev)
         probs = target.new_zeros(B, K, C.NUM_STEPS, C.VOCAB_SIZE)
         raw = target.new_zeros(B, K, C.NUM_STEPS, C.MAX_ARGS)
         done = torch.zeros(B, dtype=torch.bool, device=dev)
+        touched = torch.zeros(B, dtype=torch.bool, device=dev)  # refine changed a block
         canvas = torch.zeros_like(target)
         margin = target.new_full((B, K), float("inf"))  # how sure each block's first token was
         second = torch.zeros(B, K, dtype=torch.long, device=dev)  # and the runner-up
@@ -282,7 +289,11 @@ class ProgramGenerator(nn.Module):
                 p, i = alt_p.flatten(1).topk(min(refine, C.NUM_STEPS * C.MAX_ARGS), 1)
                 moves = torch.stack([torch.where(p >= C.REFINE_MIN_P, i // C.MAX_ARGS, -1), i % C.MAX_ARGS,
                                      alt_v.flatten(1).gather(1, i)], -1)
-                blk = refine_blocks(tgt[:, 0] > 0.5, cnv[:, 0] > 0.5, blk, moves)
+                if refine_rows is not None:
+                    moves[~refine_rows[idx], :, 0] = -1  # step -1: no proposal
+                new = refine_blocks(tgt[:, 0] > 0.5, cnv[:, 0] > 0.5, blk, moves)
+                touched[idx] |= (new != blk).flatten(1).any(1)
+                blk = new
             if extend is not None:
                 kept = given[idx] > k
                 blk[kept] = extend[idx[kept], k]
@@ -296,8 +307,8 @@ class ProgramGenerator(nn.Module):
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
         if retry or (append and polish):
-            blocks = self._retry(target, blocks, margin, second, retry=retry, append=append and bool(polish),
-                                 refine=refine, polish=polish)
+            blocks = self._retry(target, blocks, margin, second, touched, retry=retry,
+                                 append=append and bool(polish), refine=refine, polish=polish)
         if polish and refit:  # the tilted backs no edit so far could fix
             tgt = target[:, 0] > 0.5
             fit = refit_backs(tgt, blocks)
@@ -314,7 +325,7 @@ class ProgramGenerator(nn.Module):
             out.update(probs=probs, args=raw)
         return out
 
-    def _retry(self, target, blocks, margin, second, *, retry: int, append: bool, refine: int,
+    def _retry(self, target, blocks, margin, second, touched, *, retry: int, append: bool, refine: int,
                polish: int) -> torch.Tensor:
         """The ``retry`` and ``append`` steps of :meth:`infer`, decoded in one batch:
         (B, K, 3, 8) -> same."""
@@ -339,10 +350,19 @@ class ProgramGenerator(nn.Module):
             shape = torch.cat([more, shape])
             force = torch.cat([torch.full((len(more), K), -1, dtype=torch.long, device=dev), force])
             extend = torch.cat([blocks[more], extend])
+        # the network's own decoding where refining changed it; first: of two drawings as
+        # good, the network's wins
+        plain = touched & (cur < 1) if refine and C.RETRY_UNREFINED else torch.zeros_like(touched)
+        plain = plain.nonzero(as_tuple=True)[0]
+        shape = torch.cat([plain, shape])
+        force = torch.cat([torch.full((len(plain), K), -1, dtype=torch.long, device=dev), force])
+        extend = torch.cat([torch.zeros(len(plain), *blocks.shape[1:], dtype=blocks.dtype, device=dev), extend])
         if not len(shape):
             return blocks
+        rows = torch.ones(len(shape), dtype=torch.bool, device=dev)
+        rows[:len(plain)] = False
         alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False,
-                         sidestep=0, append=False, force=force, extend=extend)["blocks"]
+                         sidestep=0, append=False, force=force, extend=extend, refine_rows=rows)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
         first = first_best(sc, shape, cur)
         won = (first < len(sc)).nonzero(as_tuple=True)[0]

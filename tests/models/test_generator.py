@@ -160,6 +160,21 @@ def test_batched_inference_matches_one_shape_at_a_time():
         assert torch.allclose(out["probs"][i], one["probs"][0], atol=1e-9)
 
 
+def test_refine_rows_pick_the_shapes_refined():
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY).double().eval()
+    target = execute(batch(6, seed=7), size=16).unsqueeze(1).double()
+    plain = model.infer(target, refine=0, settle=False)["blocks"]
+    refined = model.infer(target, refine=4, settle=False)["blocks"]
+    rows = torch.tensor([True, False, True, False, True, False])
+    mixed = model.infer(target, refine=4, refine_rows=rows, settle=False)["blocks"]
+    assert torch.equal(mixed[rows], refined[rows]) and torch.equal(mixed[~rows], plain[~rows])
+    none = model.infer(target, refine=4, refine_rows=torch.zeros(6, dtype=torch.bool), settle=False)["blocks"]
+    assert torch.equal(none, plain)
+    with pytest.raises(ShapeError, match=r"refine_rows: expected shape \(6\), got \(5,\)"):
+        model.infer(target, refine=4, refine_rows=torch.ones(5, dtype=torch.bool))
+
+
 def test_forced_first_tokens():
     torch.manual_seed(0)
     model = ProgramGenerator(TINY).eval()
