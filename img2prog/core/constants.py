@@ -132,6 +132,10 @@ DISCS = frozenset({ID_TOP_CIRCLE, ID_SUPPORT_CYLINDER, ID_BASE_CIRCLE})
 SQUARE_OF_DISC = {ID_TOP_CIRCLE: ID_TOP_SQUARE, ID_SUPPORT_CYLINDER: ID_SUPPORT_CUBOID,
                   ID_BASE_CIRCLE: ID_BASE_SQUARE}
 """Each disc and the square of the same arguments (same semantics, same argument layout)."""
+THICK_BAR: int = 3
+"""A horizontal bar this many voxels thick is written as a sideboard where one draws the
+same: the templates draw bars 1-2 voxels thick and sideboards 3 or more (an arm panel a
+network writes as a bar)."""
 SQUARE_OF_RECTANGLE = {ID_TOP_RECTANGLE: ID_TOP_SQUARE}
 """A centred rectangle and the square of its shorter radius (arguments ``h, a1, a2, t, r``)."""
 ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})

@@ -1157,6 +1157,82 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def merge_looped_boxes(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                       drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write two loops of boxes of one ID that draw as one loop as that one loop.
+
+    A chair's pair of arm panels, mirrored across the seat, draws as two such pairs:
+    a thinner one outside, the rest inside it (or one low and one high, the seat
+    hiding what lies between).  For every two ``[T(n), P]`` blocks of the same ``n``
+    whose bodies are boxes of one ID (corner-anchored, or a sideboard), the box
+    bounding both first copies and the one bounding both last copies, when of one
+    size, give one loop: the earlier block becomes it and the later one goes, kept
+    when the drawing is the same.  Repeats while a shape changes.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 programs.
+        size: N of the grid the drawings are compared on.
+        drawn: the programs' drawing (B, N, N, N) when the caller has it.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    todo = torch.arange(B, device=dev)
+    pair = torch.ones(K, K, dtype=torch.bool, device=dev).triu(1)
+    for _ in range(K):
+        sub = blocks[todo]
+        head, body = sub[:, :, 0], sub[:, :, 1]
+        side = body[..., 0] == C.ID_SIDEBOARD
+        loop = (head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] >= 2) & (sub[:, :, 2, 0] == C.ID_VACANT)
+        loop &= _id_mask(body[..., 0], C.CORNER_CUBOIDS) | side
+        lo = body[..., 1:4].clone()  # first copy's low corner and size, (a0, a1, a2)
+        ext = body[..., 4:7].clone()
+        lo[..., 1] -= torch.where(side, body[..., 5], 0)  # a sideboard is centred along a1
+        ext[..., 1] *= torch.where(side, 2, 1)
+        last = lo + (head[..., 1:2] - 1) * head[..., 2:5]
+        ok = loop[:, :, None] & loop[:, None, :] & pair
+        ok &= (body[:, :, None, 0] == body[:, None, :, 0]) & (head[:, :, None, 1] == head[:, None, :, 1])
+        ok &= body[:, :, None, 7] == body[:, None, :, 7]
+        s, i, j = ok.nonzero(as_tuple=True)
+        if not len(s):
+            break
+        f_lo = torch.minimum(lo[s, i], lo[s, j])
+        f_hi = torch.maximum(lo[s, i] + ext[s, i], lo[s, j] + ext[s, j])
+        l_lo = torch.minimum(last[s, i], last[s, j])
+        l_hi = torch.maximum(last[s, i] + ext[s, i], last[s, j] + ext[s, j])
+        n1 = head[s, i, 1:2] - 1
+        step = l_lo - f_lo
+        fits = ((l_hi - l_lo) == (f_hi - f_lo)).all(-1) & (step % n1 == 0).all(-1)
+        w1 = f_hi[:, 1] - f_lo[:, 1]
+        fits &= ~side[s, i] | (w1 % 2 == 0)
+        s, i, j, f_lo, f_hi, step = s[fits], i[fits], j[fits], f_lo[fits], f_hi[fits], (step // n1)[fits]
+        if not len(s):
+            break
+        c = sub[s].clone()
+        n = torch.arange(len(s), device=dev)
+        c[n, i, 0, 2:5] = step
+        ext_new = f_hi - f_lo
+        half = ext_new[:, 1] // 2
+        c[n, i, 1, 1:4] = f_lo
+        c[n, i, 1, 4:7] = ext_new
+        c[n, i, 1, 2] += torch.where(side[s, i], half, 0)
+        c[n, i, 1, 5] = torch.where(side[s, i], half, ext_new[:, 1])
+        cand = _without(c, n, j)
+        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)
+        if not len(won):
+            break
+        blocks[todo[won]] = cand[pick]
+        todo = todo[won]
+    return blocks
+
+
+@torch.no_grad()
 def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                             drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write the corners of a frame of parts as the parts' that run along a2.
@@ -1278,6 +1354,42 @@ def square_discs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                             drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a horizontal bar :data:`C.THICK_BAR` or more voxels thick as the sideboard of
+    the same box, where one draws the same (a sideboard's a1 extent is centred, so an odd
+    one takes in a hidden voxel at one end).  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    b, r = ((rows[..., 0] == C.ID_HORIZONTAL_BAR) & (rows[..., 4] >= C.THICK_BAR)).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    cands, owner = [], []
+    for grow_low in (0, 1):  # an odd extent [s1, s1 + r1) grows at its high end, or its low one
+        cand = rows[b].clone()
+        n = torch.arange(len(b), device=blocks.device)
+        row = cand[n, r]
+        odd = row[:, 5] % 2
+        half = (row[:, 5] + odd) // 2
+        row[:, 0] = C.ID_SIDEBOARD
+        row[:, 2] = row[:, 2] - odd * grow_low + half
+        row[:, 5] = half
+        cand[n, r] = row
+        keep = (odd == 1) | (grow_low == 0)  # an even extent has one form
+        cands.append(cand[keep])
+        owner.append(b[keep])
+    cand = torch.cat(cands).view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+    owner = torch.cat(owner)
+    won, pick = _first_same(cand, owner, drawn[owner], B, size=size)
+    blocks[won] = cand[pick]
+    return blocks
+
+
+@torch.no_grad()
 def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                        drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Make translation loops one copy shorter while the drawing stays the same: a
@@ -1336,7 +1448,8 @@ def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> t
     """Start every rotation loop at its first copy in angle, keeping the drawing.
 
     Four spokes from 0 or from 90 degrees are the same star: each copy of a rotation
-    loop could start it.  Of those that draw the same, this picks the copy pointing
+    loop could start it.  A loop of segments gets k = 1 (it turns them by 360 / n
+    degrees, whatever its k).  Of those that draw the same, this picks the copy pointing
     at the least angle (:func:`_rotation_key`; a cross arm's direction taken mod 4).
 
     Args:
@@ -1348,6 +1461,9 @@ def start_rotations_first(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> t
     from img2prog.executor.symbolic import execute, unroll_blocks
 
     blocks = blocks.clone()
+    # a segment's copies turn by 360 / n degrees whatever the loop's k: written 1, as templates do
+    lines = (blocks[:, :, 0, 0] == C.ID_ROTATE) & (blocks[:, :, 1, 0] == C.ID_LINE)
+    blocks[..., 0, 2][lines] = 1
     rot = (blocks[:, :, 0, 0] == C.ID_ROTATE) & _id_mask(blocks[:, :, 1, 0], C.ROTATABLE)
     rot &= blocks[:, :, 0, 1] >= 1
     b, k = rot.nonzero(as_tuple=True)
@@ -1405,8 +1521,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     no input could tell them apart.  :func:`drop_hidden_blocks`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`square_hidden_rectangles`,
     :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`,
-    :func:`square_discs`, :func:`trim_hidden_copies`, :func:`unwrap_single_loops`,
+    :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`,
+    :func:`square_discs`, :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`, :func:`unwrap_single_loops`,
     :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
     blocks, the order decides).  ``order=False`` keeps the blocks in the order written
@@ -1428,9 +1544,11 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
+        b = merge_looped_boxes(b, size=size, drawn=d)
         b = give_corners_to_a2_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
+        b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(unwrap_single_loops(b), size=size)
         if order:

@@ -3,7 +3,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, give_corners_to_a2_bars, grid_rear_posts,
+from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
                                       lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
@@ -431,6 +431,61 @@ def test_parts_side_by_side_that_draw_as_one_become_one():
         assert torch.equal(merge_side_by_side_parts(keep), keep)
 
 
+def loops(*pairs):
+    """A program of [T, P] blocks from (translation row, body row) pairs."""
+    b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    for k, (t, p) in enumerate(pairs):
+        b[0, k, :2] = torch.tensor([t, p])
+    return b
+
+
+def test_mirrored_loops_of_boxes_become_one_loop():
+    # arm panels a2 [-11, -8) and [8, 11), written as an outer pair 2 thick and an inner pair 1 thick
+    want = loops(([C.ID_TRANSLATE, 2, 0, 0, 19, 0, 0, 0], [C.ID_SIDEBOARD, -5, 0, -11, 6, 9, 3, 0]))
+    split = loops(([C.ID_TRANSLATE, 2, 0, 0, 20, 0, 0, 0], [C.ID_SIDEBOARD, -5, 0, -11, 6, 9, 2, 0]),
+                  ([C.ID_TRANSLATE, 2, 0, 0, 17, 0, 0, 0], [C.ID_SIDEBOARD, -5, 0, -9, 6, 9, 1, 0]))
+    assert torch.equal(execute(split), execute(want))
+    assert torch.equal(merge_looped_boxes(split), want) and torch.equal(settle_programs(split), settle_programs(want))
+    # stacked pairs of legs, one on the other
+    legs = loops(([C.ID_TRANSLATE, 2, 0, 12, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -16, -7, -7, 4, 2, 2, 0]),
+                 ([C.ID_TRANSLATE, 2, 0, 12, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -12, -7, -7, 5, 2, 2, 0]))
+    tall = loops(([C.ID_TRANSLATE, 2, 0, 12, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -16, -7, -7, 9, 2, 2, 0]))
+    assert torch.equal(merge_looped_boxes(legs), tall)
+    # a gap that shows, other counts, other IDs: they stay
+    gap = loops(([C.ID_TRANSLATE, 2, 0, 12, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -16, -7, -7, 3, 2, 2, 0]),
+                ([C.ID_TRANSLATE, 2, 0, 12, 0, 0, 0, 0], [C.ID_LEG_CUBOID, -12, -7, -7, 5, 2, 2, 0]))
+    count = legs.clone()
+    count[0, 1, 0, 1] = 3
+    other = legs.clone()
+    other[0, 1, 1, 0] = C.ID_CHAIR_BEAM
+    for keep in (gap, count, other):
+        assert torch.equal(merge_looped_boxes(keep), keep)
+
+
+def test_thick_bars_are_written_as_sideboards():
+    even = [C.ID_HORIZONTAL_BAR, -2, -7, -11, 5, 14, 3, 0]  # a1 [-7, 7)
+    assert torch.equal(thick_bars_as_sideboards(one(even)), one([C.ID_SIDEBOARD, -2, 0, -11, 5, 7, 3, 0]))
+    # an odd extent, a1 [-7, 6), takes in the voxel a post beside it hides
+    post = [C.ID_LEG_CUBOID, -2, 6, -11, 5, 1, 3, 0]
+    odd = one([C.ID_HORIZONTAL_BAR, -2, -7, -11, 5, 13, 3, 0], post)
+    want = one([C.ID_SIDEBOARD, -2, 0, -11, 5, 7, 3, 0], post)
+    assert torch.equal(execute(odd), execute(want)) and torch.equal(thick_bars_as_sideboards(odd), want)
+    low = one([C.ID_HORIZONTAL_BAR, -2, -6, -11, 5, 13, 3, 0], [C.ID_LEG_CUBOID, -2, -7, -11, 5, 1, 3, 0])
+    assert torch.equal(thick_bars_as_sideboards(low)[0, 0, 0], torch.tensor([C.ID_SIDEBOARD, -2, 0, -11, 5, 7, 3, 0]))
+    # in a loop too; thin bars, and odd ones with nothing to hide the extra voxel, stay
+    looped = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    looped[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 19, 0, 0, 0], even])
+    assert int(thick_bars_as_sideboards(looped)[0, 0, 1, 0]) == C.ID_SIDEBOARD
+    for keep in (one([C.ID_HORIZONTAL_BAR, -2, -7, -11, 2, 14, 3, 0]), one([C.ID_HORIZONTAL_BAR, -2, -7, -11, 5, 13, 3, 0])):
+        assert torch.equal(thick_bars_as_sideboards(keep), keep)
+    # the templates draw no such bar: settled labels never change by it
+    from img2prog.data.programs import sample_blocks
+
+    labels = torch.from_numpy(sample_blocks({"chair": 1, "table": 1, "bench": 1, "bed": 1}, 64, [8])[0])
+    rows = labels.view(-1, 8)
+    assert not bool(((rows[:, 0] == C.ID_HORIZONTAL_BAR) & (rows[:, 4] >= C.THICK_BAR)).any())
+
+
 def test_copies_that_draw_nothing_are_trimmed():
     loop = torch.zeros(1, 10, 3, 8, dtype=torch.long)
     loop[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 3, 0, 0, 12, 0, 0, 0], [C.ID_LEG_CUBOID, -11, -7, -7, 5, 1, 2, 0]])
@@ -550,6 +605,11 @@ def test_rotations_start_at_their_least_angle():
     arms[1, 0, 1, 6] = 0
     got = start_rotations_first(arms)
     assert torch.equal(execute(got), execute(arms)) and torch.equal(got[0], arms[1]) and torch.equal(got[1], arms[1])
+    # a segment turns by 360 / n degrees whatever the loop's k: k is written 1
+    for k in (0, 2, 5):
+        odd = star(3, (0, 8))
+        odd[0, 0, 0, 2] = k
+        assert torch.equal(execute(odd), execute(star(3, (0, 8)))) and torch.equal(start_rotations_first(odd), star(3, (0, 8)))
     # settling ends with it; other programs pass through
     assert torch.equal(settle_programs(star(4, (-8, 0))), star(4, (0, 8)))
     broken = star(4, (-8, 0))
