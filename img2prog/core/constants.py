@@ -64,6 +64,9 @@ POLISH_REACH: int = 2
 BACK_REFIT: tuple[int, int, int, int] = (2, 3, 4, 2)
 """The tilted-back refit's grid (:func:`img2prog.executor.refine.refit_backs`): bottom
 face +-2, top face +-3, every tilt 0..4, a1 start +-2 (875 edits per back)."""
+LINE_REFIT: tuple[int, int, int] = (4, 1, 2)
+"""The segment refit's grid (:func:`img2prog.executor.refine.refit_lines`): the second end
+point +-4 along each axis (729 edits), then the first +-1 (27), and that twice."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.

@@ -606,6 +606,65 @@ def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
+def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Refit the segments (Line statements, alone or in loops: a star's spokes) of
+    programs not drawing their target exactly.
+
+    A segment's voxels change little by little as an end point moves, and a spoke
+    several voxels off has to move along two axes at once: one-voxel edits stall.  For
+    every segment of such a shape next to a wrong voxel, every move of its second end
+    point within ``C.LINE_REFIT[0]`` voxels along each axis is scored at once, its block
+    drawn alone over the rest of the program, then every move of its first end point
+    within ``C.LINE_REFIT[1]``, ``C.LINE_REFIT[2]`` times; the best is kept when it
+    raises the IoU with the target.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from itertools import product
+
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N, K = target.shape[-1], blocks.shape[1]
+    target = target.bool()
+    blocks = blocks.clone()
+    lines = blocks[..., 0] == C.ID_LINE  # (B, K, 3)
+    if not bool(lines.any()):
+        return blocks
+    drawn = execute(blocks, size=N)
+    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    wrong = (drawn ^ target) & (cur < 1)[:, None, None, None]
+    b, k, st = (lines & wrong.flatten(1).any(1)[:, None, None]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    near = _dilate(wrong[b], C.POLISH_REACH)
+    keep = (execute(blocks[b, k][:, None], size=N) & near).flatten(1).any(1)
+    grids = [(cols, torch.tensor(list(product(range(-w, w + 1), repeat=3)), device=blocks.device))
+             for cols, w in (((4, 5, 6), C.LINE_REFIT[0]), ((1, 2, 3), C.LINE_REFIT[1]))]
+    for b, k, st in zip(b[keep].tolist(), k[keep].tolist(), st[keep].tolist()):
+        rest = blocks[b].clone()
+        rest[k] = 0
+        rd, t = execute(rest[None], size=N)[0], target[b]
+        base_i, base_u = count_true((rd & t)[None]).float(), count_true((rd | t)[None]).float()
+        for _ in range(C.LINE_REFIT[2]):
+            for cols, offs in grids:
+                cand = blocks[b, k][None].repeat(len(offs), 1, 1)
+                cand[:, st, list(cols)] = (cand[:, st, list(cols)] + offs).clamp(C.ARG_MIN, C.ARG_MAX)
+                occ = execute(cand[:, None], size=N)
+                score = (base_i + count_true(occ & (t & ~rd))) / (base_u + count_true(occ & ~(t | rd))).clamp(min=1)
+                best = int(score.argmax())
+                if float(score[best]) > float(cur[b]) + 1e-7:
+                    blocks[b, k] = cand[best]
+                    cur[b] = score[best]
+    return blocks
+
+
+@torch.no_grad()
 def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                       drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Lower every top face that other parts hide, keeping the drawing voxel for voxel.

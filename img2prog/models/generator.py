@@ -193,9 +193,10 @@ class ProgramGenerator(nn.Module):
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.
-            refit: with ``polish``, the tilted backs of shapes still not drawn
-                exactly are refitted (:func:`img2prog.executor.refine.refit_backs`)
-                and polished again (a retry's decodings are not: it keeps the
+            refit: with ``polish``, the tilted backs and the segments of shapes
+                still not drawn exactly are refitted
+                (:func:`img2prog.executor.refine.refit_backs`,
+                :func:`img2prog.executor.refine.refit_lines`) and polished again (a retry's decodings are not: it keeps the
                 search affordable).
             sidestep: with ``polish``, shapes still not drawn exactly are polished
                 again from up to this many edits each that keep their IoU
@@ -219,8 +220,8 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import (polish_programs, refine_blocks, refit_backs, settle_programs,
-                                              sidestep_programs)
+        from img2prog.executor.refine import (polish_programs, refine_blocks, refit_backs, refit_lines,
+                                              settle_programs, sidestep_programs)
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -309,9 +310,9 @@ class ProgramGenerator(nn.Module):
         if retry or (append and polish):
             blocks = self._retry(target, blocks, margin, second, touched, retry=retry,
                                  append=append and bool(polish), refine=refine, polish=polish)
-        if polish and refit:  # the tilted backs no edit so far could fix
+        if polish and refit:  # the tilted backs and segments no edit so far could fix
             tgt = target[:, 0] > 0.5
-            fit = refit_backs(tgt, blocks)
+            fit = refit_lines(tgt, refit_backs(tgt, blocks))
             moved = (fit != blocks).flatten(1).any(1).nonzero(as_tuple=True)[0]
             if len(moved):
                 blocks[moved] = polish_programs(tgt[moved], fit[moved], rounds=polish)

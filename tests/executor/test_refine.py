@@ -3,7 +3,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
+from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, refit_lines, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
                                       lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
@@ -589,6 +589,21 @@ def star(n, end):
     b[0, 0, 0] = torch.tensor([C.ID_ROTATE, n, 1, 0, 0, 0, 0, 0])
     b[0, 0, 1] = torch.tensor([C.ID_LINE, -14, 0, 0, -16, *end, 1])
     return b
+
+
+def test_refit_lines_moves_spokes_several_voxels_at_once():
+    truth = star(4, (0, 8))
+    target = execute(truth)
+    off = star(4, (2, 5))  # the end point 2 voxels off along a1 and 3 along a2
+    off[0, 1, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, -1, -1, 2, 2, 2, 0])  # a part drawn right stays
+    target = execute(torch.cat([truth[:, :1], off[:, 1:]], 1))
+    got = refit_lines(target, off)
+    assert torch.equal(execute(got), target) and torch.equal(got[0, 1], off[0, 1])
+    # a shape drawn exactly, or without segments, is left as it is
+    exact = torch.cat([truth[:, :1], off[:, 1:]], 1)
+    assert torch.equal(refit_lines(target, exact), exact)
+    legs = one([C.ID_LEG_CUBOID, -16, 0, 0, 5, 1, 1, 0])
+    assert torch.equal(refit_lines(target, legs), legs)
 
 
 def test_rotations_start_at_their_least_angle():
