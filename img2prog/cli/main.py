@@ -245,10 +245,11 @@ REFINE_HELP = (f"second choices tried for K argument slots per block, kept when 
                f"the input (0: the network alone; default {C.REFINE_SLOTS})")
 POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a face moved), each kept when it "
                "raises the IoU with the input; with it, shapes still not drawn exactly are also decoded on by one "
-               "more block, their tilted backs refitted and their programs polished again from edits that keep "
+               "more block, their tilted backs and segments refitted and their programs polished again from edits that keep "
                f"the IoU (0: none of these; default {C.POLISH_ROUNDS})")
 RETRY_HELP = (f"then decode shapes not drawn exactly (IoU >= {C.RETRY_MIN_IOU}) again, once for each of their B least "
-              "certain blocks with its first token set to the second choice; the best drawing is kept when it "
+              "certain blocks with its first token set to the second choice, and once without refinement where "
+              "it changed their first decoding; the best drawing is kept when it "
               f"raises the IoU (0: none; default {C.RETRY_BLOCKS})")
 SETTLE_HELP = ("keep the program as the network and the search wrote it (default: its canonical form, as template "
                "labels are written: blocks sorted, hidden blocks dropped, hidden faces moved to where parts meet, "

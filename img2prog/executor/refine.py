@@ -14,14 +14,16 @@ The steps, in the order inference runs them:
   (an argument, a bottom or start face, a face two parts share) and block drops.  It fixes what
   a block-by-block search cannot: a seat one layer too thick over a support one
   layer too short, blocks a generator adds because it did not stop.
-* :func:`refit_backs` and :func:`sidestep_programs`, on programs still not drawing
-  their target: a tilted back's tilt, height and bottom face changed together, and
-  polishing again from edits that keep the IoU (a plateau hill climbing cannot cross).
-  (Retrying and appending decode again: ``ProgramGenerator.infer``.)
+* :func:`refit_backs`, :func:`refit_lines` and :func:`sidestep_programs`, on programs
+  still not drawing their target: a tilted back's tilt, height and bottom face changed
+  together, a segment's end points moved by up to 4 voxels at once, and polishing again
+  from edits that keep the IoU (a plateau hill climbing cannot cross).  (Retrying,
+  decoding without refinement and appending decode again: ``ProgramGenerator.infer``.)
 * :func:`settle_programs`: of the programs drawing the same voxels, one canonical
   program, the form template labels are given: blocks sorted, hidden blocks dropped,
   hidden faces moved to where parts meet, the face two parts of one footprint share
-  lowered, parts that draw as one merged, rotations started at their least angle.
+  lowered, parts that draw as one merged, thick bars written as sideboards, rotations
+  started at their least angle.
   The drawing never changes.
 """
 from __future__ import annotations
@@ -630,7 +632,7 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import count_true
 
-    N, K = target.shape[-1], blocks.shape[1]
+    N = target.shape[-1]
     target = target.bool()
     blocks = blocks.clone()
     lines = blocks[..., 0] == C.ID_LINE  # (B, K, 3)

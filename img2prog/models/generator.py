@@ -353,7 +353,7 @@ class ProgramGenerator(nn.Module):
             extend = torch.cat([blocks[more], extend])
         # the network's own decoding where refining changed it; first: of two drawings as
         # good, the network's wins
-        plain = touched & (cur < 1) if refine and C.RETRY_UNREFINED else torch.zeros_like(touched)
+        plain = touched & (cur < 1) if retry and refine and C.RETRY_UNREFINED else torch.zeros_like(touched)
         plain = plain.nonzero(as_tuple=True)[0]
         shape = torch.cat([plain, shape])
         force = torch.cat([torch.full((len(plain), K), -1, dtype=torch.long, device=dev), force])
