@@ -46,7 +46,8 @@ RETRY_MIN_IOU: float = 0.9
 added or mistaken; an input far from every program gains little from a second choice."""
 RETRY_UNREFINED: bool = True
 """Retrying also decodes, without refinement, the shapes not drawn exactly whose first
-decoding refinement changed.  Refinement judges a block alone, before the later blocks
+decoding refinement changed (at any IoU: 0.9974 exact against 0.9962 within
+``RETRY_MIN_IOU``).  Refinement judges a block alone, before the later blocks
 are drawn: a panel grown over a later part's voxels raises the IoU then and costs it in
 the end."""
 POLISH_ROUNDS: int = 8
@@ -67,6 +68,10 @@ face +-2, top face +-3, every tilt 0..4, a1 start +-2 (875 edits per back)."""
 LINE_REFIT: tuple[int, int, int] = (4, 1, 2)
 """The segment refit's grid (:func:`img2prog.executor.refine.refit_lines`): the second end
 point +-4 along each axis (729 edits), then the first +-1 (27), and that twice."""
+LINE_REFIT_MIN_IOU: float = 0.8
+"""Segments are refitted only in shapes drawn at least this well (a near miss: a spoke
+off); a real shape far from every program would pay about 1,500 edits a segment for
+little (0.37 s a Pix3D chair)."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.

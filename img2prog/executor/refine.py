@@ -618,7 +618,8 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     point within ``C.LINE_REFIT[0]`` voxels along each axis is scored at once, its block
     drawn alone over the rest of the program, then every move of its first end point
     within ``C.LINE_REFIT[1]``, ``C.LINE_REFIT[2]`` times; the best is kept when it
-    raises the IoU with the target.
+    raises the IoU with the target.  Only shapes drawn with an IoU of at least
+    ``C.LINE_REFIT_MIN_IOU`` are refitted.
 
     Args:
         target: (B, N, N, N) bool.
@@ -640,7 +641,8 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         return blocks
     drawn = execute(blocks, size=N)
     cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
-    wrong = (drawn ^ target) & (cur < 1)[:, None, None, None]
+    near_miss = (cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)
+    wrong = (drawn ^ target) & near_miss[:, None, None, None]
     b, k, st = (lines & wrong.flatten(1).any(1)[:, None, None]).nonzero(as_tuple=True)
     if not len(b):
         return blocks
