@@ -593,17 +593,21 @@ def star(n, end):
 
 def test_refit_lines_moves_spokes_several_voxels_at_once():
     truth = star(4, (0, 8))
-    target = execute(truth)
     off = star(4, (2, 5))  # the end point 2 voxels off along a1 and 3 along a2
-    off[0, 1, 0] = torch.tensor([C.ID_LEG_CUBOID, -16, -1, -1, 2, 2, 2, 0])  # a part drawn right stays
+    off[0, 1, 0] = torch.tensor([C.ID_TOP_SQUARE, 0, 0, 0, 2, 8, 0, 0])  # a part drawn right stays
     target = execute(torch.cat([truth[:, :1], off[:, 1:]], 1))
+    assert C.LINE_REFIT_MIN_IOU <= float(iou_batch(target, execute(off))) < 1
     got = refit_lines(target, off)
     assert torch.equal(execute(got), target) and torch.equal(got[0, 1], off[0, 1])
-    # a shape drawn exactly, or without segments, is left as it is
+    # a shape drawn exactly, one without segments, or one far from its target is left as it is
     exact = torch.cat([truth[:, :1], off[:, 1:]], 1)
     assert torch.equal(refit_lines(target, exact), exact)
     legs = one([C.ID_LEG_CUBOID, -16, 0, 0, 5, 1, 1, 0])
     assert torch.equal(refit_lines(target, legs), legs)
+    far = off.clone()
+    far[0, 1] = 0
+    assert float(iou_batch(execute(truth), execute(far))) < C.LINE_REFIT_MIN_IOU
+    assert torch.equal(refit_lines(execute(truth), far), far)
 
 
 def test_rotations_start_at_their_least_angle():
