@@ -553,7 +553,7 @@ def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         (B, K, 3, 8) int64.
     """
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
+    from img2prog.metrics.shape import count_bits, count_true
 
     N, K = target.shape[-1], blocks.shape[1]
     target = target.bool()
@@ -590,11 +590,13 @@ def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         back[:, 7] = tilt
         back[:, 2] += ds
         back[:, 1:] = back[:, 1:].clamp(C.ARG_MIN, C.ARG_MAX)
-        occ = execute(torch.nn.functional.pad(back[:, None, None], (0, 0, 0, C.NUM_STEPS - 1)), size=N)
+        occ = _bits(execute(torch.nn.functional.pad(back[:, None, None], (0, 0, 0, C.NUM_STEPS - 1)), size=N,
+                            packed=True), packed=True)
         r = dh + C.BACK_REFIT[0]  # which rest each edit draws over
         t, rd = target[b], rest_drawn
-        gain = count_true(occ & (t & ~rd)[r]).float()
-        extra = count_true(occ & ~(t | rd)[r]).float()
+        tw, rw = _bits(t[None]), _bits(rd)
+        gain = count_bits(occ & (tw & ~rw)[r]).float()
+        extra = count_bits(occ & ~(tw | rw)[r]).float()
         base_i, base_u = count_true(rd & t).float(), count_true(rd | t).float()
         score = (base_i[r] + gain) / (base_u[r] + extra).clamp(min=1)
         score = torch.where(back[:, 4] >= 1, score, -1.0)
@@ -631,7 +633,7 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     from itertools import product
 
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
+    from img2prog.metrics.shape import count_bits, count_true
 
     N = target.shape[-1]
     target = target.bool()
@@ -655,12 +657,13 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         rest[k] = 0
         rd, t = execute(rest[None], size=N)[0], target[b]
         base_i, base_u = count_true((rd & t)[None]).float(), count_true((rd | t)[None]).float()
+        gain_w, out_w = _bits((t & ~rd)[None]), _bits(~(t | rd)[None])
         for _ in range(C.LINE_REFIT[2]):
             for cols, offs in grids:
                 cand = blocks[b, k][None].repeat(len(offs), 1, 1)
                 cand[:, st, list(cols)] = (cand[:, st, list(cols)] + offs).clamp(C.ARG_MIN, C.ARG_MAX)
-                occ = execute(cand[:, None], size=N)
-                score = (base_i + count_true(occ & (t & ~rd))) / (base_u + count_true(occ & ~(t | rd))).clamp(min=1)
+                occ = _bits(execute(cand[:, None], size=N, packed=True), packed=True)
+                score = (base_i + count_bits(occ & gain_w)) / (base_u + count_bits(occ & out_w)).clamp(min=1)
                 best = int(score.argmax())
                 if float(score[best]) > float(cur[b]) + 1e-7:
                     blocks[b, k] = cand[best]
