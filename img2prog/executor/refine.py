@@ -57,6 +57,28 @@ def _first_same(cand: torch.Tensor, owner: torch.Tensor, drawn: torch.Tensor, gr
     return won, first[won]
 
 
+def _until_none_same(blocks: torch.Tensor, propose, *, size: int, drawn, rounds: int) -> torch.Tensor:
+    """Settling's loop: ``propose(sub)`` gives candidates ``(cand (M, K, 3, 8), owner (M,))``
+    for the programs ``sub`` (or None); each program takes its first candidate that draws
+    the same, and those that changed go again, up to ``rounds`` times.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    todo = torch.arange(len(blocks), device=blocks.device)
+    for _ in range(rounds):
+        got = propose(blocks[todo])
+        if got is None:
+            break
+        cand, own = got
+        won, pick = _first_same(cand, own, drawn[todo[own]], len(todo), size=size)
+        if not len(won):
+            break
+        blocks[todo[won]] = cand[pick]
+        todo = todo[won]
+    return blocks
+
+
 @torch.no_grad()
 def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tensor,
                   moves: torch.Tensor) -> torch.Tensor:
@@ -1177,18 +1199,12 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     Returns:
         (B, K, 3, 8) int64.
     """
-    from img2prog.executor.symbolic import execute
-
-    B, K = blocks.shape[:2]
-    dev = blocks.device
-    blocks = blocks.clone()
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    todo = torch.arange(B, device=dev)
+    K, dev = blocks.shape[1], blocks.device
     R = K * C.NUM_STEPS
     later = torch.ones(R, R, dtype=torch.bool, device=dev).triu(1)
-    for _ in range(K):
-        sub = blocks[todo]
-        rows = sub.view(len(todo), -1, C.ROW_WIDTH)
+
+    def propose(sub: torch.Tensor):
+        rows = sub.view(len(sub), -1, C.ROW_WIDTH)
         cands, owner = [], []
         for axis, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
             s0, e0 = 1 + axis, 4 + axis  # columns of the start and the span
@@ -1211,15 +1227,9 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
             c[n, i, e0] = torch.maximum(b[s, i], b[s, j]) - lo
             cands.append(_without(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), n, kj))
             owner.append(s)
-        if not cands:
-            break
-        cand, own = torch.cat(cands), torch.cat(owner)
-        won, pick = _first_same(cand, own, drawn[todo[own]], len(todo), size=size)  # the first that draws the same
-        if not len(won):
-            break
-        blocks[todo[won]] = cand[pick]
-        todo = todo[won]
-    return blocks
+        return (torch.cat(cands), torch.cat(owner)) if cands else None
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=K)
 
 
 @torch.no_grad()
@@ -1243,16 +1253,10 @@ def merge_looped_boxes(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     Returns:
         (B, K, 3, 8) int64.
     """
-    from img2prog.executor.symbolic import execute
-
-    B, K = blocks.shape[:2]
-    dev = blocks.device
-    blocks = blocks.clone()
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    todo = torch.arange(B, device=dev)
+    K, dev = blocks.shape[1], blocks.device
     pair = torch.ones(K, K, dtype=torch.bool, device=dev).triu(1)
-    for _ in range(K):
-        sub = blocks[todo]
+
+    def propose(sub: torch.Tensor):
         head, body = sub[:, :, 0], sub[:, :, 1]
         side = body[..., 0] == C.ID_SIDEBOARD
         loop = (head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] >= 2) & (sub[:, :, 2, 0] == C.ID_VACANT)
@@ -1267,7 +1271,7 @@ def merge_looped_boxes(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         ok &= body[:, :, None, 7] == body[:, None, :, 7]
         s, i, j = ok.nonzero(as_tuple=True)
         if not len(s):
-            break
+            return None
         f_lo = torch.minimum(lo[s, i], lo[s, j])
         f_hi = torch.maximum(lo[s, i] + ext[s, i], lo[s, j] + ext[s, j])
         l_lo = torch.minimum(last[s, i], last[s, j])
@@ -1279,7 +1283,7 @@ def merge_looped_boxes(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         fits &= ~side[s, i] | (w1 % 2 == 0)
         s, i, j, f_lo, f_hi, step = s[fits], i[fits], j[fits], f_lo[fits], f_hi[fits], (step // n1)[fits]
         if not len(s):
-            break
+            return None
         c = sub[s].clone()
         n = torch.arange(len(s), device=dev)
         c[n, i, 0, 2:5] = step
@@ -1289,13 +1293,9 @@ def merge_looped_boxes(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         c[n, i, 1, 4:7] = ext_new
         c[n, i, 1, 2] += torch.where(side[s, i], half, 0)
         c[n, i, 1, 5] = torch.where(side[s, i], half, ext_new[:, 1])
-        cand = _without(c, n, j)
-        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)
-        if not len(won):
-            break
-        blocks[todo[won]] = cand[pick]
-        todo = todo[won]
-    return blocks
+        return _without(c, n, j), s
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=K)
 
 
 @torch.no_grad()
@@ -1461,25 +1461,16 @@ def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds:
     """Make translation loops one copy shorter while the drawing stays the same: a
     last copy outside the grid, or hidden in other parts, draws nothing.
     (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
-    blocks = blocks.clone()
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    todo = torch.arange(len(blocks), device=blocks.device)
-    for _ in range(rounds):
-        rows = blocks[todo].view(len(todo), -1, C.ROW_WIDTH)
+    def propose(sub: torch.Tensor):
+        rows = sub.view(len(sub), -1, C.ROW_WIDTH)
         s, r = ((rows[..., 0] == C.ID_TRANSLATE) & (rows[..., 1] > 1)).nonzero(as_tuple=True)
         if not len(s):
-            break
+            return None
         cand = rows[s].clone()
-        cand[torch.arange(len(s), device=blocks.device), r, 1] -= 1
-        cand = cand.view(-1, *blocks.shape[1:])
-        won, pick = _first_same(cand, s, drawn[todo[s]], len(todo), size=size)  # the first that draws the same
-        if not len(won):
-            break
-        blocks[todo[won]] = cand[pick]
-        todo = todo[won]
-    return blocks
+        cand[torch.arange(len(s), device=sub.device), r, 1] -= 1
+        return cand.view(-1, *sub.shape[1:]), s
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
 
 
 def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
