@@ -1576,11 +1576,13 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
     inference ends with, so that programs drawing the same voxels compare equal where
     no input could tell them apart.  :func:`drop_hidden_blocks`,
-    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`square_hidden_rectangles`,
-    :func:`retract_hidden_ends`, :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`,
-    :func:`square_discs`, :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`, :func:`unwrap_single_loops`,
-    :func:`start_rotations_first`, and with ``order``,
+    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
+    :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
+    :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
+    :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
+    :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
+    :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
+    :func:`unwrap_single_loops`, :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
     blocks, the order decides).  ``order=False`` keeps the blocks in the order written
     (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""

@@ -186,18 +186,18 @@ class ProgramGenerator(nn.Module):
                 block's first token set to the network's second choice (a block
                 missed, a block added where the program should stop, a wrong part),
                 refined and polished alike; the best drawing is kept when it raises
-                the IoU.  Those whose first decoding refinement changed are also
-                decoded and polished without it (``C.RETRY_UNREFINED``): refining
-                judges a block before the later ones are drawn, and can grow it over
-                their voxels.
+                the IoU.  Shapes not drawn exactly whose first decoding refinement
+                changed are also decoded and polished without it, at any IoU
+                (``C.RETRY_UNREFINED``): refining judges a block before the later
+                ones are drawn, and can grow it over their voxels.
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.
             refit: with ``polish``, the tilted backs and the segments of shapes
                 still not drawn exactly are refitted
                 (:func:`img2prog.executor.refine.refit_backs`,
-                :func:`img2prog.executor.refine.refit_lines`) and polished again (a retry's decodings are not: it keeps the
-                search affordable).
+                :func:`img2prog.executor.refine.refit_lines`) and polished again (a
+                retry's decodings are not: it keeps the search affordable).
             sidestep: with ``polish``, shapes still not drawn exactly are polished
                 again from up to this many edits each that keep their IoU
                 (:func:`img2prog.executor.refine.sidestep_programs`; not in a
