@@ -545,6 +545,19 @@ def _edit_round(words: torch.Tensor, target: torch.Tensor, blocks: torch.Tensor,
     return cand, shape, raw, M
 
 
+def _iou_over_rest(occ: torch.Tensor, target: torch.Tensor, rest: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+    """IoU with ``target`` (N, N, N) bool of each edited block's drawing ``occ`` (M, W)
+    (bit-packed words, :func:`_bits`) drawn over the rest of its program,
+    ``rest[which]`` ((R, N, N, N) bool; ``which`` (M,) int64) -> (M,)."""
+    from img2prog.metrics.shape import count_bits, count_true
+
+    tw, rw = _bits(target[None]), _bits(rest)
+    base_i, base_u = count_true(rest & target).float(), count_true(rest | target).float()
+    gain = count_bits(occ & (tw & ~rw)[which]).float()
+    extra = count_bits(occ & ~(tw | rw)[which]).float()
+    return (base_i[which] + gain) / (base_u[which] + extra).clamp(min=1)
+
+
 def _back_grid(device) -> torch.Tensor:
     """(G, 4) the :func:`refit_backs` edits ``(dh, dt, tilt, ds)``: bottom face moved by
     dh (the parts under it following), top face by dt, the tilt set, the a1 start
@@ -575,7 +588,7 @@ def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         (B, K, 3, 8) int64.
     """
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_bits, count_true
+    from img2prog.metrics.shape import count_true
 
     N, K = target.shape[-1], blocks.shape[1]
     target = target.bool()
@@ -615,12 +628,7 @@ def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         occ = _bits(execute(torch.nn.functional.pad(back[:, None, None], (0, 0, 0, C.NUM_STEPS - 1)), size=N,
                             packed=True), packed=True)
         r = dh + C.BACK_REFIT[0]  # which rest each edit draws over
-        t, rd = target[b], rest_drawn
-        tw, rw = _bits(t[None]), _bits(rd)
-        gain = count_bits(occ & (tw & ~rw)[r]).float()
-        extra = count_bits(occ & ~(tw | rw)[r]).float()
-        base_i, base_u = count_true(rd & t).float(), count_true(rd | t).float()
-        score = (base_i[r] + gain) / (base_u[r] + extra).clamp(min=1)
+        score = _iou_over_rest(occ, target[b], rest_drawn, r)
         score = torch.where(back[:, 4] >= 1, score, -1.0)
         best = int(score.argmax())
         if float(score[best]) > float(cur[b]) + 1e-7:
@@ -655,7 +663,7 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     from itertools import product
 
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_bits, count_true
+    from img2prog.metrics.shape import count_true
 
     N = target.shape[-1]
     target = target.bool()
@@ -677,15 +685,13 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     for b, k, st in zip(b[keep].tolist(), k[keep].tolist(), st[keep].tolist()):
         rest = blocks[b].clone()
         rest[k] = 0
-        rd, t = execute(rest[None], size=N)[0], target[b]
-        base_i, base_u = count_true((rd & t)[None]).float(), count_true((rd | t)[None]).float()
-        gain_w, out_w = _bits((t & ~rd)[None]), _bits(~(t | rd)[None])
+        rd = execute(rest[None], size=N)
         for _ in range(C.LINE_REFIT[2]):
             for cols, offs in grids:
                 cand = blocks[b, k][None].repeat(len(offs), 1, 1)
                 cand[:, st, list(cols)] = (cand[:, st, list(cols)] + offs).clamp(C.ARG_MIN, C.ARG_MAX)
                 occ = _bits(execute(cand[:, None], size=N, packed=True), packed=True)
-                score = (base_i + count_bits(occ & gain_w)) / (base_u + count_bits(occ & out_w)).clamp(min=1)
+                score = _iou_over_rest(occ, target[b], rd, torch.zeros(len(occ), dtype=torch.long, device=occ.device))
                 best = int(score.argmax())
                 if float(score[best]) > float(cur[b]) + 1e-7:
                     blocks[b, k] = cand[best]
