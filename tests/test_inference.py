@@ -121,6 +121,7 @@ def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
     from img2prog.executor import execute
     from img2prog.executor.refine import settle_programs
     from img2prog.inference import load_generator
+    from img2prog.models.generator import ProgramGenerator
 
     model = load_generator()
     raw = sample_blocks({"table": 1.0, "chair": 1.0}, 947, [1_000_003], settle=False)[0]  # the evaluation's
@@ -128,8 +129,35 @@ def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
     target = execute(truth).unsqueeze(1).float()
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert torch.equal(got, truth)
+    # the later steps find it too: every block retried, appending again, the prior's check
+    monkeypatch.setattr(C, "RETRY_ALL_MIN_IOU", 2.0)
+    monkeypatch.setattr(C, "PRIOR_RECHECK", False)
+    monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(C, "RETRY_UNREFINED", False)
     assert not torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+
+
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_appends_again_after_refits(monkeypatch):
+    # held-out shape 1590: a star-based chair missing its pair of bars; decoded on only once
+    # its other parts are right does the network add them
+    import torch
+
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+    from img2prog.inference import load_generator
+    from img2prog.models.generator import ProgramGenerator
+
+    model = load_generator()
+    raw = sample_blocks({"table": 1.0, "chair": 1.0}, 1591, [1_000_003], settle=False)[0]  # the evaluation's
+    truth = settle_programs(torch.from_numpy(raw[1590:]))
+    target = execute(truth).unsqueeze(1).float()
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+    monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert not torch.equal(execute(got), execute(truth))
 
 
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")

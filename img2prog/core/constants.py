@@ -44,12 +44,24 @@ token, for a shape polishing left near its input
 RETRY_MIN_IOU: float = 0.9
 """Only shapes drawn at least this well are retried: a near miss is a part missed,
 added or mistaken; an input far from every program gains little from a second choice."""
+RETRY_ALL_MIN_IOU: float = 0.99
+RETRY_ALL_BLOCKS: int = 10
+"""Shapes drawn at least this well are retried at up to this many of their least certain
+blocks (every block of a program): a small part missed anywhere (a back support of 6
+voxels), and few shapes come this near without being exact."""
 RETRY_UNREFINED: bool = True
 """Retrying also decodes, without refinement, the shapes not drawn exactly whose first
 decoding refinement changed (at any IoU: 0.9974 exact against 0.9962 within
 ``RETRY_MIN_IOU``).  Refinement judges a block alone, before the later blocks
 are drawn: a panel grown over a later part's voxels raises the IoU then and costs it in
 the end."""
+PRIOR_RECHECK: bool = True
+"""Inference decodes again the programs drawing their input exactly that no template
+would write, and keeps the first exact one that a template would
+(:mod:`img2prog.data.prior`)."""
+PRIOR_BONUS: float = 1e-6
+"""With ``PRIOR_RECHECK``, a retry's exact drawing scores this much higher when a
+template would write it (ties keep the first candidate otherwise)."""
 POLISH_ROUNDS: int = 8
 """Default of ``--polish``: whole-program edits tried, one after another, per shape
 (:func:`img2prog.executor.refine.polish_programs`)."""
@@ -72,6 +84,11 @@ LINE_REFIT_MIN_IOU: float = 0.8
 """Segments are refitted only in shapes drawn at least this well (a near miss: a spoke
 off); a real shape far from every program would pay about 1,500 edits a segment for
 little (0.37 s a Pix3D chair)."""
+LOOP_REFIT: tuple[int, int] = (5, 26)
+"""The loop refit's wraps (:func:`img2prog.executor.refine.refit_loops`): up to 5 copies,
+the copies spanning up to 26 voxels along one axis (318 wraps per part)."""
+LOOP_REFIT_MIN_IOU: float = 0.9
+"""Parts are wrapped in loops only in shapes drawn at least this well (a copy missed)."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.

@@ -699,6 +699,92 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     return blocks
 
 
+def _loop_grid(device) -> torch.Tensor:
+    """(G, 4) the :func:`refit_loops` wraps ``(n, axis, d, last)``: n copies stepping d
+    voxels along axis 0-2, the part as the first copy (``last`` 0) or the last (1)."""
+    out = [(n, a, d, last) for n in range(2, C.LOOP_REFIT[0] + 1) for a in range(3)
+           for d in range(1, C.LOOP_REFIT[1] // (n - 1) + 1) for last in (0, 1)]
+    return torch.tensor(out, dtype=torch.long, device=device)
+
+
+@torch.no_grad()
+def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Repeat a part the program draws once, where the target has its copies.
+
+    A generator that misses a translation loop draws one copy of the part (a bar
+    between two legs, drawn on one side only); no edit of its arguments adds the
+    others.  For every part of such a shape drawn alone or in a single translation
+    loop, every wrap in a translation loop (``C.LOOP_REFIT``:
+    up to 5 copies, steps up to 26 voxels along one axis, the part as the first copy
+    or the last) is scored at once, the block drawn alone over the rest of the
+    program; the best is kept when it raises the IoU with the target.  Only shapes
+    drawn with an IoU of at least ``C.LOOP_REFIT_MIN_IOU`` are refitted.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N = target.shape[-1]
+    target = target.bool()
+    blocks = blocks.clone()
+    tok = blocks[..., 0]
+    loop = (tok == C.ID_TRANSLATE) | (tok == C.ID_ROTATE)
+    draw = (tok != C.ID_VACANT) & ~loop
+    # a part alone ([P]) or in one translation loop ([T, P]): one statement row is free
+    wrap = (draw[..., 0] & (tok[..., 1] == C.ID_VACANT)) | (
+        (tok[..., 0] == C.ID_TRANSLATE) & draw[..., 1] & (tok[..., 2] == C.ID_VACANT))
+    if not bool(wrap.any()):
+        return blocks
+    drawn = execute(blocks, size=N)
+    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    near_miss = (cur < 1) & (cur >= C.LOOP_REFIT_MIN_IOU)
+    wrong = (drawn ^ target) & near_miss[:, None, None, None]
+    # every such part: the copies it misses lie away from it, anywhere along an axis
+    b, k = (wrap & wrong.flatten(1).any(1)[:, None]).nonzero(as_tuple=True)
+    grid = _loop_grid(blocks.device)
+    n, axis, d, last = grid.unbind(1)
+    G = len(grid)
+    g = torch.arange(G, device=blocks.device)
+    for b, k in zip(b.tolist(), k.tolist()):
+        blk = blocks[b, k]
+        cand = torch.zeros(G, C.NUM_STEPS, C.ROW_WIDTH, dtype=blk.dtype, device=blk.device)
+        cand[:, 1:] = blk[None, :-1]  # the new loop first, the block below it
+        cand[:, 0, 0], cand[:, 0, 1] = C.ID_TRANSLATE, n
+        cand[g, 0, 2 + axis] = d
+        # the part as the last copy: its first statement starts (n - 1) * d earlier;
+        # every position argument of the part (a segment's two end points) moves
+        part = 1 if int(blk[0, 0]) != C.ID_TRANSLATE else 2
+        shift = -(n - 1) * d * last
+        cand[g, part, 1 + axis] += shift
+        if int(cand[0, part, 0]) == C.ID_LINE:
+            cand[g, part, 4 + axis] += shift
+        cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+        rest = blocks[b].clone()
+        rest[k] = 0
+        occ = _bits(execute(cand[:, None], size=N, packed=True), packed=True)
+        score = _iou_over_rest(occ, target[b], execute(rest[None], size=N),
+                               torch.zeros(G, dtype=torch.long, device=occ.device))
+        # copies apart: copies that touch or overlap draw one larger part, which
+        # polishing reaches by its faces and templates write as one
+        alone = execute(blk[None, None], size=N)[0]
+        span = []
+        for a in range(3):
+            at = alone.any(dim=tuple(j for j in range(3) if j != a)).nonzero()
+            span.append(int(at.max() - at.min() + 1) if len(at) else 0)
+        score = torch.where(d * N // C.GRID_SIZE > torch.tensor(span, device=d.device)[axis], score, -1.0)
+        best = int(score.argmax())
+        if float(score[best]) > float(cur[b]) + 1e-7:
+            blocks[b, k] = cand[best]
+            cur[b] = score[best]
+    return blocks
+
+
 @torch.no_grad()
 def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                       drawn: torch.Tensor | None = None) -> torch.Tensor:
@@ -1426,6 +1512,102 @@ def square_discs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def nest_shifted_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                        drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write two blocks that draw the same part, or the same translation loop of it,
+    one shifted along one axis from the other, as a translation loop of two copies over
+    the lower one (two pairs of legs, one behind the other: the 2 x 2 grid of legs).
+    The earlier block becomes the loop and the later one goes, kept when the drawing is
+    the same; repeats while a shape changes.  (B, K, 3, 8) -> same."""
+    K, dev = blocks.shape[1], blocks.device
+    pair = torch.ones(K, K, dtype=torch.bool, device=dev).triu(1)
+
+    def propose(sub: torch.Tensor):
+        tok = sub[..., 0]
+        part_id = (tok != C.ID_VACANT) & (tok != C.ID_TRANSLATE) & (tok != C.ID_ROTATE)
+        plain = part_id[..., 0] & (tok[..., 1] == C.ID_VACANT)
+        looped = (tok[..., 0] == C.ID_TRANSLATE) & part_id[..., 1] & (tok[..., 2] == C.ID_VACANT)
+        part = torch.where(looped[..., None], sub[:, :, 1], sub[:, :, 0])  # (B, K, 8)
+        head = torch.where(looped[..., None], sub[:, :, 0], 0)
+        d = part[:, None, :, 1:4] - part[:, :, None, 1:4]  # (B, i, j, 3): j's position less i's
+        seg = part[..., 0] == C.ID_LINE  # a segment's second end point moves too
+        rest = part[:, :, None, 4:] == part[:, None, :, 4:]
+        moved = (part[:, None, :, 4:7] - part[:, :, None, 4:7]) == d
+        rest[..., :3] |= seg[:, :, None, None] & moved
+        ok = (plain | looped)[:, :, None] & (plain | looped)[:, None, :] & pair
+        ok &= (head[:, :, None] == head[:, None, :]).all(-1) & (part[:, :, None, 0] == part[:, None, :, 0])
+        ok &= rest.all(-1) & ((d != 0).sum(-1) == 1)
+        s, i, j = ok.nonzero(as_tuple=True)
+        if not len(s):
+            return None
+        step = d[s, i, j]
+        up = step.sum(-1) > 0  # the lower copy is the loop's first
+        low = torch.where(up, i, j)
+        n = torch.arange(len(s), device=dev)
+        c = sub[s].clone()
+        c[n, i] = 0
+        c[n, i, 0, 0], c[n, i, 0, 1] = C.ID_TRANSLATE, 2
+        c[n, i, 0, 2:5] = step.abs()
+        lp = looped[s, i]
+        c[n, i, 1] = torch.where(lp[:, None], head[s, i], part[s, low])
+        c[n, i, 2] = torch.where(lp[:, None], part[s, low], 0)
+        return _without(c, n, j), s
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=K)
+
+
+@torch.no_grad()
+def merge_touching_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                          drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a translation loop whose copies touch or overlap, stepping along one axis,
+    as the one part they draw (a back 19 wide and its copy one voxel on: the back 20
+    wide), where that draws the same: the part's extent along the axis grows by the
+    loop's span, from a face (a corner-anchored extent, a height) or about its centre
+    (a centred one).  Templates step their loops' copies apart.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    tok = blocks[..., 0]
+    off = blocks[:, :, 0, 2:5]
+    single = (tok[..., 0] == C.ID_TRANSLATE) & (tok[..., 2] == C.ID_VACANT) & _id_mask(tok[..., 1], _BOXES)
+    single &= (off != 0).sum(-1) == 1
+    b, k = single.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    axis = (off[b, k] != 0).long().argmax(1)
+    n = torch.arange(len(b), device=blocks.device)
+    step = off[b, k].gather(1, axis[:, None])[:, 0]
+    box = _tilted_bounds(blocks[b, k, 1][:, None])[:, 0]  # (n, 6) the part's box, reference units
+    extent = box[n, 3 + axis] - box[n, axis]
+    touch = (step > 0) & (step <= extent)  # not copies apart that other parts join
+    b, k, axis, step, n = b[touch], k[touch], axis[touch], step[touch], n[:int(touch.sum())]
+    if not len(b):
+        return blocks
+    span = (blocks[b, k, 0, 1] - 1) * step  # (n - 1) * d
+    cands, owner = [], []
+    for centred in (0, 1):
+        part = blocks[b, k, 1].clone()
+        if centred:
+            part[n, 1 + axis] += span // 2
+            part[n, 4 + axis] += span // 2
+        else:
+            part[n, 4 + axis] += span
+        part[:, 1:] = part[:, 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+        cand = blocks[b].clone()
+        cand[n, k] = 0
+        cand[n, k, 0] = part
+        keep = (span % 2 == 0) | (centred == 0)
+        cands.append(cand[keep])
+        owner.append(b[keep])
+    cand, owner = torch.cat(cands), torch.cat(owner)
+    won, pick = _first_same(cand, owner, drawn[owner], B, size=size)
+    blocks[won] = cand[pick]
+    return blocks
+
+
+@torch.no_grad()
 def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                              drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a horizontal bar :data:`C.THICK_BAR` or more voxels thick as the sideboard of
@@ -1586,7 +1768,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
-    :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
+    :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
@@ -1610,6 +1792,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
         b = merge_looped_boxes(b, size=size, drawn=d)
+        b = merge_touching_copies(b, size=size, drawn=d)
+        b = nest_shifted_copies(b, size=size, drawn=d)
         b = give_corners_to_a2_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)

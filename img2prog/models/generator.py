@@ -182,7 +182,8 @@ class ProgramGenerator(nn.Module):
                 ``args`` stay the network's.
             retry: shapes still not drawn exactly with an IoU of at least
                 ``C.RETRY_MIN_IOU`` are decoded again, once for each of their
-                ``retry`` least certain blocks (up to the first vacant one) with that
+                ``retry`` least certain blocks (every block, up to
+                ``C.RETRY_ALL_BLOCKS``, from ``C.RETRY_ALL_MIN_IOU``) (up to the first vacant one) with that
                 block's first token set to the network's second choice (a block
                 missed, a block added where the program should stop, a wrong part),
                 refined and polished alike; the best drawing is kept when it raises
@@ -192,12 +193,19 @@ class ProgramGenerator(nn.Module):
                 ones are drawn, and can grow it over their voxels.
             settle: end with the canonical form of the program, the drawing
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
-                template labels write the same voxels.
+                template labels write the same voxels.  With ``retry`` and
+                ``polish``, a program drawing its input exactly that no template
+                would write (:mod:`img2prog.data.prior`) is decoded again, as in a
+                retry but every block once, and rewritten (a block dropped, a
+                part's ID changed, a part cut in two; ``C.PRIOR_RECHECK``); of the
+                exact programs templates would write, the most common replaces it.
             refit: with ``polish``, the tilted backs and the segments of shapes
-                still not drawn exactly are refitted
-                (:func:`img2prog.executor.refine.refit_backs`,
-                :func:`img2prog.executor.refine.refit_lines`) and polished again (a
-                retry's decodings are not: it keeps the search affordable).
+                still not drawn exactly are refitted, parts drawn once are tried
+                in translation loops (:func:`img2prog.executor.refine.refit_backs`,
+                :func:`img2prog.executor.refine.refit_lines`,
+                :func:`img2prog.executor.refine.refit_loops`) and the programs
+                polished again (a retry's decodings are not: it keeps the search
+                affordable).
             sidestep: with ``polish``, shapes still not drawn exactly are polished
                 again from up to this many edits each that keep their IoU
                 (:func:`img2prog.executor.refine.sidestep_programs`; not in a
@@ -205,13 +213,16 @@ class ProgramGenerator(nn.Module):
             append: with ``polish``, shapes not drawn exactly are also decoded on
                 from their whole program, one more block forced to draw (see
                 ``extend``), refined and polished in the same batch as the retries
-                (a part the network stopped before); the best drawing is kept.
+                (a part the network stopped before); the best drawing is kept.  With
+                ``refit`` too, shapes still not drawn exactly within
+                ``C.RETRY_MIN_IOU`` are decoded on again after the refits, and
+                refitted.
             force: (B, K) int64 first tokens to decode block k with (-1: the
                 network's choice, -2: its best choice that is not vacant).
             extend: (B, K, 3, 8) int64 programs to go on from: their non-vacant
                 leading blocks are taken as written, and the block after them is
                 decoded with a first token that is not vacant (a block the program
-                missed), the rest as usual.
+                missed; the token ``force`` gives there, if any), the rest as usual.
             refine_rows: (B,) bool, the shapes to refine (default: all of them).
 
         Returns:
@@ -221,7 +232,7 @@ class ProgramGenerator(nn.Module):
         """
         from img2prog.core.check import check_shape
         from img2prog.executor.refine import (polish_programs, refine_blocks, refit_backs, refit_lines,
-                                              settle_programs, sidestep_programs)
+                                              refit_loops, settle_programs, sidestep_programs)
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -245,7 +256,8 @@ class ProgramGenerator(nn.Module):
             given = (extend[:, :, 0, 0] != C.ID_VACANT).long().cumprod(1).sum(1)  # (B,) leading blocks
             force = torch.full((B, K), -1, dtype=torch.long, device=dev) if force is None else force.clone()
             sel = (given > 0) & (given < K)  # rows without given blocks decode as usual
-            force[sel, given[sel]] = -2
+            at = force[sel, given[sel]]
+            force[sel, given[sel]] = torch.where(at >= 0, at, -2)  # a token given stays
         for k in range(K):
             # only the shapes still drawing: a finished program's later blocks stay vacant
             idx = (~done).nonzero(as_tuple=True)[0]
@@ -312,15 +324,19 @@ class ProgramGenerator(nn.Module):
                                  append=append and bool(polish), refine=refine, polish=polish)
         if polish and refit:  # the tilted backs and segments no edit so far could fix
             tgt = target[:, 0] > 0.5
-            fit = refit_lines(tgt, refit_backs(tgt, blocks))
+            fit = refit_loops(tgt, refit_lines(tgt, refit_backs(tgt, blocks)))
             moved = (fit != blocks).flatten(1).any(1).nonzero(as_tuple=True)[0]
             if len(moved):
                 blocks[moved] = polish_programs(tgt[moved], fit[moved], rounds=polish)
         if polish and sidestep:  # fixes that have to pass a plateau first
             blocks = sidestep_programs(target[:, 0] > 0.5, blocks, width=sidestep,
                                        rounds=min(polish, C.SIDESTEP_ROUNDS))
+        if polish and append and refit:  # a part missed, now that the rest is right
+            blocks = self._append_again(target, blocks, refine=refine, polish=polish)
         if settle:
             blocks = settle_programs(blocks, size=N)
+        if retry and polish and C.PRIOR_RECHECK:
+            blocks = self._reconsider(target, blocks, margin, second, refine=refine, polish=polish, settled=settle)
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
@@ -338,9 +354,12 @@ class ProgramGenerator(nn.Module):
         K, dev = margin.shape[1], blocks.device
         cur = iou_batch(tgt, execute(blocks, size=tgt.shape[-1]))
         near = ((cur < 1) & (cur >= C.RETRY_MIN_IOU)).nonzero(as_tuple=True)[0] if retry else cur.new_zeros(0).long()
-        m, k = margin[near].topk(min(retry, K), 1, largest=False)
+        # a very near miss retries every block it decoded: a small part missed anywhere
+        most = min(max(retry, C.RETRY_ALL_BLOCKS), K) if retry else 0
+        m, k = margin[near].topk(most, 1, largest=False)
         shape = near[:, None].expand_as(k)
-        ok = torch.isfinite(m)  # blocks decoded: up to and including the first vacant one
+        count = torch.where(cur[near] >= C.RETRY_ALL_MIN_IOU, most, min(retry, K))
+        ok = torch.isfinite(m) & (torch.arange(most, device=dev)[None] < count[:, None])  # up to the first vacant one
         shape, k = shape[ok], k[ok]
         force = torch.full((len(shape), K), -1, dtype=torch.long, device=dev)
         force[torch.arange(len(shape), device=dev), k] = second[shape, k]
@@ -365,11 +384,177 @@ class ProgramGenerator(nn.Module):
         alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False,
                          sidestep=0, append=False, force=force, extend=extend, refine_rows=rows)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
+        if C.PRIOR_RECHECK:  # of exact drawings, one a template would write
+            sc = sc + C.PRIOR_BONUS * (exact_share(alt, tgt[shape]) > 0)
         first = first_best(sc, shape, cur)
         won = (first < len(sc)).nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
         blocks[won] = alt[first[won]]
         return blocks
+
+
+    def _append_again(self, target, blocks, *, refine: int, polish: int) -> torch.Tensor:
+        """The second append of :meth:`infer`: shapes still not drawn exactly, within
+        ``C.RETRY_MIN_IOU``, are decoded on from their program as it stands after the
+        refits (a part the first append could not place while others were wrong),
+        refined, polished and refitted; kept when it raises the IoU.
+        (B, K, 3, 8) -> same."""
+        from img2prog.executor.refine import first_best
+        from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
+
+        tgt = target[:, 0] > 0.5
+        cur = iou_batch(tgt, execute(blocks, size=tgt.shape[-1]))
+        room = blocks[:, -1, 0, 0] == C.ID_VACANT
+        rows = ((cur < 1) & (cur >= C.RETRY_MIN_IOU) & room).nonzero(as_tuple=True)[0]
+        if not len(rows):
+            return blocks
+        alt = self.infer(target[rows], refine=refine, polish=polish, settle=False, sidestep=0, append=False,
+                         extend=blocks[rows])["blocks"]
+        sc = iou_batch(tgt[rows], execute(alt, size=tgt.shape[-1]))
+        first = first_best(sc, rows, cur)
+        won = (first < len(sc)).nonzero(as_tuple=True)[0]
+        blocks = blocks.clone()
+        blocks[won] = alt[first[won]]
+        return blocks
+
+    def _reconsider(self, target, blocks, margin, second, *, refine: int, polish: int,
+                    settled: bool) -> torch.Tensor:
+        """The prior check of :meth:`infer`: programs (B, K, 3, 8) drawing their target
+        exactly whose canonical form (``blocks`` itself when ``settled``) is
+        implausible under the template prior are decoded again: without refinement,
+        then with each decoded block's first token set to the network's second
+        choice, not refined and refined; then each program with one block dropped is
+        polished and refitted, and each with one part's statement ID changed, its
+        arguments kept, or one part cut in two, one on the other, is drawn.  Of the
+        exact programs with a plausible canonical form, the one whose multiset of
+        block kinds templates write most often (the first of those) replaces the
+        shape's (settled when ``settled``).
+        (B, K, 3, 8) -> same."""
+        from img2prog.executor.refine import (_drops, first_best, polish_programs, refit_backs, refit_lines,
+                                              refit_loops, settle_programs)
+        from img2prog.executor.symbolic import execute
+
+        tgt = target[:, 0] > 0.5
+        N, K, dev = tgt.shape[-1], margin.shape[1], blocks.device
+        exact = (execute(blocks, size=N) == tgt).flatten(1).all(1)
+        odd = exact & (exact_share(blocks, tgt, settled=settled, drawn_exact=exact) == 0)
+        odd = odd.nonzero(as_tuple=True)[0]
+        if not len(odd):
+            return blocks
+        s, k = torch.isfinite(margin[odd]).nonzero(as_tuple=True)  # blocks decoded, the first vacant one too
+        s = odd[s]
+        forced = torch.full((len(s), K), -1, dtype=torch.long, device=dev)
+        forced[torch.arange(len(s), device=dev), k] = second[s, k]
+        shape = torch.cat([odd, s, s])
+        force = torch.cat([torch.full((len(odd), K), -1, dtype=torch.long, device=dev), forced, forced])
+        rows = torch.cat([torch.zeros(len(odd) + len(s), dtype=torch.bool, device=dev),
+                          torch.ones(len(s), dtype=torch.bool, device=dev)])
+        alt = self.infer(target[shape], refine=refine, polish=polish, settle=settled, refit=False, sidestep=0,
+                         append=False, force=force, refine_rows=rows)["blocks"]
+        # then each program with one block dropped, polished and refitted: a part written
+        # twice over, once as templates would not (a bar beside a sideboard)
+        dropped, owner = _drops(blocks[odd])
+        goal = tgt[odd[owner]]
+        fixed = polish_programs(goal, dropped, rounds=polish)
+        fixed = polish_programs(goal, refit_loops(goal, refit_lines(goal, refit_backs(goal, fixed))), rounds=polish)
+        # and each part drawn as another part of the same arguments (a locker as a bar)
+        swapped, sowner = _id_swaps(blocks[odd])
+        split, powner = _splits(blocks[odd])  # or as two parts, one on the other
+        swapped, sowner = torch.cat([swapped, split]), torch.cat([sowner, powner])
+        same = (execute(swapped, size=N) == tgt[odd[sowner]]).flatten(1).all(1)
+        swapped, sowner = swapped[same], sowner[same]
+        alt = torch.cat([alt, settle_programs(fixed, size=N) if settled else fixed,
+                         settle_programs(swapped, size=N) if settled else swapped])
+        shape = torch.cat([shape, odd[owner], odd[sowner]])
+        # the most common of the plausible ones (the first of those as common)
+        share = exact_share(alt, tgt[shape], settled=settled)
+        first = first_best(share, shape, share.new_zeros(len(tgt)))
+        won = (first < len(alt)).nonzero(as_tuple=True)[0]
+        blocks = blocks.clone()
+        blocks[won] = alt[first[won]]
+        return blocks
+
+
+def _id_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with one part's statement ID (a draw, or
+    a loop's body) replaced by another draw ID, the arguments kept: (S, K, 3, 8) and
+    their shape indices (S,)."""
+    tok = blocks[..., 0]
+    part = (tok != C.ID_VACANT) & (tok != C.ID_TRANSLATE) & (tok != C.ID_ROTATE)
+    b, k, st = part.nonzero(as_tuple=True)
+    ids = torch.tensor([i for i in range(1, C.ID_TRANSLATE) if i != C.ID_LINE], device=blocks.device)
+    b, k, st = (x.repeat_interleave(len(ids)) for x in (b, k, st))
+    new = ids.repeat(len(b) // len(ids))
+    keep = new != tok[b, k, st]
+    b, k, st, new = b[keep], k[keep], st[keep], new[keep]
+    out = blocks[b].clone()
+    out[torch.arange(len(b), device=blocks.device), k, st, 0] = new
+    return _mask_unused(out), b
+
+
+def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with room for a block, with one plain part
+    that has a height (``C.VERTICAL_EXTENTS``) cut in two at every layer, one half keeping
+    its statement ID and the other any draw ID, their other arguments kept (a seat and
+    the base under it written as one thick base): (S, K, 3, 8) and their shape
+    indices (S,)."""
+    from itertools import product
+
+    tok = blocks[..., 0]
+    plain = _id_vertical(tok[..., 0]) & (tok[..., 1] == C.ID_VACANT) & (blocks[..., 0, 4] >= 2)
+    plain &= (tok[:, -1:, 0] == C.ID_VACANT)  # room for the second half
+    b, k = plain.nonzero(as_tuple=True)
+    ids = [i for i in range(1, C.ID_TRANSLATE) if i != C.ID_LINE]
+    out, owner = [], []
+    for cut, new, low in product(range(1, int(blocks[..., 0, 4].max()) if len(b) else 1), ids, (0, 1)):
+        t = blocks[b, k, 0, 4]
+        sel = t > cut
+        if not bool(sel.any()):
+            continue
+        bb, kk = b[sel], k[sel]
+        row = blocks[bb, kk, 0]
+        lower, upper = row.clone(), row.clone()
+        lower[:, 4] = cut
+        upper[:, 1] += cut
+        upper[:, 4] -= cut
+        (upper if low == 0 else lower)[:, 0] = new
+        prog = blocks[bb].clone()
+        n = torch.arange(len(bb), device=blocks.device)
+        prog[n, kk, 0] = lower
+        prog[n, -1] = 0
+        prog[n, -1, 0] = upper
+        out.append(prog)
+        owner.append(bb)
+    if not out:
+        return blocks[:0], b[:0]
+    return _mask_unused(torch.cat(out)), torch.cat(owner)
+
+
+def _id_vertical(tok: torch.Tensor) -> torch.Tensor:
+    mask = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=tok.device)
+    mask[list(C.VERTICAL_EXTENTS)] = True
+    return mask[tok.clamp(0, C.VOCAB_SIZE - 1)]
+
+
+def exact_share(programs: torch.Tensor, target: torch.Tensor, *, settled: bool = False,
+                drawn_exact: torch.Tensor | None = None) -> torch.Tensor:
+    """(M, K, 3, 8) programs and (M, N, N, N) bool targets -> (M,) float: for programs
+    drawing the target exactly (``drawn_exact`` (M,) bool, if known already), the
+    template prior's share of their canonical form (the programs themselves when
+    ``settled``; :meth:`img2prog.data.prior.TemplatePrior.share`); 0 for the rest and
+    for implausible ones."""
+    from img2prog.data.prior import load_prior
+    from img2prog.executor.refine import settle_programs
+    from img2prog.executor.symbolic import execute
+
+    N = target.shape[-1]
+    ok = (execute(programs, size=N) == target).flatten(1).all(1) if drawn_exact is None else drawn_exact
+    out = torch.zeros(len(programs), device=programs.device)
+    if bool(ok.any()):
+        canon = programs[ok] if settled else settle_programs(programs[ok], size=N)
+        out[ok] = torch.from_numpy(load_prior().share(canon)).float().to(out.device)
+    return out
 
 
 ARG_SCALE = 8.0

@@ -3,7 +3,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, refit_lines, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
+from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, merge_touching_copies, refit_lines, refit_loops, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
                                       lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
@@ -608,6 +608,58 @@ def test_refit_lines_moves_spokes_several_voxels_at_once():
     far[0, 1] = 0
     assert float(iou_batch(execute(truth), execute(far))) < C.LINE_REFIT_MIN_IOU
     assert torch.equal(refit_lines(execute(truth), far), far)
+
+
+def test_refit_loops_repeats_parts_drawn_once():
+    seat = [C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0]
+    bar = [C.ID_HORIZONTAL_BAR, -10, -1, -3, 1, 2, 2, 0]
+    legs = [[C.ID_TRANSLATE, 2, 0, 14, 0, 0, 0, 0], [C.ID_TRANSLATE, 2, 0, 0, 14, 0, 0, 0],
+            [C.ID_LEG_CUBOID, -16, -8, -8, 12, 2, 2, 0]]
+    truth = torch.zeros(3, 10, 3, 8, dtype=torch.long)
+    truth[:, 0, 0] = torch.tensor(seat)
+    truth[:, 1, :3] = torch.tensor(legs)
+    truth[0, 2, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 5, 0, 0, 0], bar])  # a bar and its copy 5 on
+    truth[1, 2, :2] = torch.tensor([[C.ID_TRANSLATE, 3, 0, 4, 0, 0, 0, 0], bar])  # three bars 4 apart along a1
+    truth[2, 2, :3] = torch.tensor([[C.ID_TRANSLATE, 2, 4, 0, 0, 0, 0, 0], [C.ID_TRANSLATE, 2, 0, 0, 5, 0, 0, 0],
+                                    bar])  # a pair of bars, twice in height
+    target = execute(truth)
+    once = truth.clone()
+    once[:, 2] = 0
+    once[:, 2, 0] = torch.tensor(bar)
+    once[1, 2, 0, 2] += 8  # the bar drawn is the last of the three
+    once[2, 2, :2] = truth[2, 2, 1:]  # the pair drawn once
+    assert bool((iou_batch(target, execute(once)) >= C.LOOP_REFIT_MIN_IOU).all())
+    got = refit_loops(target, once)
+    assert torch.equal(execute(got), target) and torch.equal(got[:, :2], once[:, :2])
+    assert torch.equal(settle_programs(got), settle_programs(truth))
+    # a shape drawn exactly, or far from its target, is left as it is
+    assert torch.equal(refit_loops(target, truth), truth)
+    far = once.clone()
+    far[:, 0] = 0
+    assert bool((iou_batch(target, execute(far)) < C.LOOP_REFIT_MIN_IOU).all())
+    assert torch.equal(refit_loops(target, far), far)
+
+
+def test_touching_copies_are_one_part():
+    back = [C.ID_BACK, 0, 7, -10, 11, 3, 19, 0]
+    b = torch.zeros(4, 10, 3, 8, dtype=torch.long)
+    b[:, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0])
+    b[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 1, 0, 0, 0], back])  # one voxel on: overlapping
+    bar = [C.ID_HORIZONTAL_BAR, -10, -1, -6, 1, 2, 3, 0]
+    b[1, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 3, 0, 0, 3, 0, 0, 0], bar])  # touching, three copies
+    sideboard = [C.ID_SIDEBOARD, -2, 0, -8, 6, 4, 2, 0]  # a1 centred
+    b[2, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 6, 0, 0, 0, 0], sideboard])
+    b[3, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 8, 0, 0, 0], [C.ID_LEG_CUBOID, -16, -8, -8, 12, 2, 2, 0]])
+    want = b.clone()
+    want[:, 1] = 0
+    want[0, 1, 0] = torch.tensor([C.ID_BACK, 0, 7, -10, 11, 3, 20, 0])
+    want[1, 1, 0] = torch.tensor([C.ID_HORIZONTAL_BAR, -10, -1, -6, 1, 2, 9, 0])
+    want[2, 1, 0] = torch.tensor([C.ID_SIDEBOARD, -2, 3, -8, 6, 7, 2, 0])
+    want[3, 1] = b[3, 1]  # legs apart: as they are
+    got = merge_touching_copies(b)
+    assert torch.equal(execute(got), execute(b))
+    assert torch.equal(got, want), got[:, 1, 0]
+    assert torch.equal(settle_programs(b)[:3], settle_programs(want)[:3])
 
 
 def test_rotations_start_at_their_least_angle():

@@ -1,0 +1,152 @@
+"""The template prior: ranges against a plain loop, held-out labels plausible, programs no
+template writes implausible, clean errors, and inference choosing by it."""
+import json
+
+import numpy as np
+import pytest
+
+from img2prog.core import constants as C
+from img2prog.core.errors import Img2ProgError
+from img2prog.data.prior import KindRanges, TemplatePrior, block_codes, build_prior, load_prior
+
+
+def _slow_ranges(labels):
+    """Per block kind, argument minima and maxima by a plain loop over blocks."""
+    lo, hi = {}, {}
+    for prog in labels:
+        for blk in prog:
+            if blk[0, 0] == C.ID_VACANT:
+                continue
+            key = tuple(int(t) for t in blk[:, 0])
+            a = blk[:, 1:].reshape(-1)
+            lo[key] = np.minimum(lo[key], a) if key in lo else a.copy()
+            hi[key] = np.maximum(hi[key], a) if key in hi else a.copy()
+    return lo, hi
+
+
+def _labels(count, seed, cats=("chair", "table")):
+    from img2prog.data.programs import sample_blocks
+
+    return sample_blocks({c: 1.0 for c in cats}, count, seed)[0]
+
+
+def test_ranges_match_a_plain_loop_and_merge():
+    a, b = _labels(40, 11), _labels(40, 12)
+    lo, hi = _slow_ranges(np.concatenate([a, b]))
+    r = KindRanges.from_labels(a).merged(KindRanges.from_labels(b))
+    V = C.VOCAB_SIZE
+    keys = sorted(lo, key=lambda k: (k[0] * V + k[1]) * V + k[2])
+    assert r.codes.tolist() == [(k[0] * V + k[1]) * V + k[2] for k in keys]
+    assert np.array_equal(r.lo, np.stack([lo[k] for k in keys])) and np.array_equal(r.hi, np.stack([hi[k] for k in keys]))
+    assert (r.share(np.concatenate([a, b])) > 0).all()
+
+
+def test_block_codes():
+    blk = np.zeros((2, 3, 8), dtype=np.int64)
+    blk[0, 0, 0] = C.ID_TRANSLATE
+    blk[0, 1, 0] = C.ID_LEG_CUBOID
+    assert block_codes(blk).tolist() == [(C.ID_TRANSLATE * C.VOCAB_SIZE + C.ID_LEG_CUBOID) * C.VOCAB_SIZE, 0]
+
+
+def test_shipped_prior_holds_held_out_labels():
+    prior = load_prior()
+    assert set(prior.categories) >= {"chair", "table"} and prior.meta["count_per_category"] >= 10000
+    labels = _labels(300, 1_000_003)  # the evaluation's stream, never in the prior
+    assert prior.plausible(labels).mean() >= 0.99
+
+
+def test_programs_no_template_writes_are_implausible():
+    prior = load_prior()
+    labels = _labels(60, 5)
+    assert prior.plausible(labels).all()
+    odd = labels.copy()
+    legs = odd[..., 0] == C.ID_LEG_CUBOID
+    assert legs.any()
+    odd[..., 4][legs] = 40  # legs 40 voxels long: more than the grid
+    bad = legs.any((1, 2))
+    assert not prior.plausible(odd)[bad].any() and prior.plausible(odd)[~bad].all()
+    # the same blocks twice over: a multiset of kinds no program has
+    many = labels[:1].copy()
+    n = int((many[0, :, 0, 0] != C.ID_VACANT).sum())
+    many[0, n:2 * n] = many[0, :n]
+    assert not prior.plausible(many)[0]
+
+
+def test_build_save_load_round_trip(tmp_path):
+    from img2prog.data.prior import save_prior
+
+    prior = build_prior(12, seed=3, chunk=5)
+    path = tmp_path / "prior.json"
+    save_prior(prior, path)
+    again = load_prior(str(path))
+    assert again.meta == {"count_per_category": 12, "seed": 3}
+    labels = _labels(20, 4)
+    assert np.array_equal(again.plausible(labels), prior.plausible(labels))
+    assert set(again.categories) == set(prior.categories)
+
+
+def test_bad_prior_files_give_one_line_errors(tmp_path):
+    missing = tmp_path / "none.json"
+    with pytest.raises(Img2ProgError, match="no template prior"):
+        load_prior(str(missing))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(Img2ProgError, match="not a template prior"):
+        load_prior(str(bad))
+    foreign = tmp_path / "foreign.json"
+    foreign.write_text(json.dumps({"weights": [1, 2]}))
+    with pytest.raises(Img2ProgError, match="not a template prior") as e:
+        load_prior(str(foreign))
+    assert "\n" not in str(e.value)
+
+
+def test_prior_accepts_torch_blocks():
+    import torch
+
+    labels = _labels(10, 6)
+    prior = TemplatePrior({"x": KindRanges.from_labels(labels)}, {})
+    assert prior.plausible(torch.from_numpy(labels)).all()
+
+
+_SHIPPED = __import__("img2prog.inference", fromlist=["x"]).shipped_weights("generator").is_file()
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    """The evaluation's first 4,098 template programs, raw (``evaluate generator``'s stream)."""
+    from img2prog.data.programs import sample_blocks
+
+    return sample_blocks({"table": 1.0, "chair": 1.0}, 4098, [1_000_003], settle=False)[0]
+
+
+def _shape(raw, i):
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+
+    truth = settle_programs(torch.from_numpy(raw[i:i + 1]))
+    return truth, execute(truth).unsqueeze(1).float()
+
+
+@pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
+@pytest.mark.parametrize("index", [1157, 4097])
+def test_shipped_generator_prefers_programs_templates_write(monkeypatch, held_out, index):
+    # held-out shape 1157: a square base under a round support; the first decoding draws it
+    # exactly as a taller support with bars at the base's corners, which no template writes
+    # (the network's unrefined decoding writes the label).  4097: a seat's side panels
+    # drawn as a panel and two loops of bars; the label comes from dropping a block and
+    # polishing
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+
+    model = load_generator()
+    truth, target = _shape(held_out, index)
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert torch.equal(got, truth)
+    monkeypatch.setattr(C, "PRIOR_RECHECK", False)
+    other = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert not torch.equal(other, truth) and torch.equal(execute(other), execute(truth))
+    assert not load_prior().plausible(other)[0]
