@@ -59,6 +59,9 @@ PRIOR_RECHECK: bool = True
 """Inference decodes again the programs drawing their input exactly that no template
 would write, and keeps the first exact one that a template would
 (:mod:`img2prog.data.prior`)."""
+PRIOR_DROP_ROUNDS: int = 2
+"""Polish rounds after a block is dropped in the prior's check (a part written twice
+over needs a face or two moved once the other copy is gone)."""
 PRIOR_BONUS: float = 1e-6
 """With ``PRIOR_RECHECK``, a retry's exact drawing scores this much higher when a
 template would write it (ties keep the first candidate otherwise)."""

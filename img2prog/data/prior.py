@@ -81,14 +81,20 @@ class KindRanges:
         """(B, K, 3, 8) -> (B,) float: the share of labels with the program's multiset of
         kinds, where every block is of a known kind and within its ranges; else 0."""
         code = block_codes(blocks)  # (B, K)
-        args = blocks[..., 1:].reshape(*code.shape, _ARGS)
         total = max(sum(self.programs.values()), 1)
         count = np.array([self.programs.get(tuple(sorted(c[c != 0].tolist())), 0) for c in code], dtype=float)
+        return np.where(self.in_range(blocks), count / total, 0.0)
+
+    def in_range(self, blocks: np.ndarray) -> np.ndarray:
+        """(B, K, 3, 8) -> (B,) bool: every block of a known kind and within its ranges
+        (the multiset not looked at)."""
+        code = block_codes(blocks)
+        args = blocks[..., 1:].reshape(*code.shape, _ARGS)
         if not len(self.codes):
-            return np.where((code == 0).all(1), count / total, 0.0)
+            return (code == 0).all(1)
         i = np.searchsorted(self.codes, code).clip(0, len(self.codes) - 1)
         inside = (self.codes[i] == code) & (args >= self.lo[i]).all(-1) & (args <= self.hi[i]).all(-1)
-        return np.where((inside | (code == 0)).all(1), count / total, 0.0)
+        return (inside | (code == 0)).all(1)
 
     def to_json(self) -> dict:
         return {"codes": self.codes.tolist(), "lo": self.lo.tolist(), "hi": self.hi.tolist(),
@@ -123,6 +129,15 @@ class TemplatePrior:
     def plausible(self, blocks) -> np.ndarray:
         """(B, K, 3, 8) programs (numpy or torch, canonical form) -> (B,) bool."""
         return self.share(blocks) > 0
+
+    def in_range(self, blocks) -> np.ndarray:
+        """(B, K, 3, 8) programs (numpy or torch) -> (B,) bool: one category's ranges
+        hold every block (the multiset not looked at; a cheap filter before settling)."""
+        b = np.asarray(blocks.cpu() if hasattr(blocks, "cpu") else blocks).astype(np.int64)
+        out = np.zeros(len(b), dtype=bool)
+        for part in self.categories.values():
+            out |= part.in_range(b)
+        return out
 
     def to_json(self) -> dict:
         return {"meta": self.meta, "categories": {c: p.to_json() for c, p in self.categories.items()}}

@@ -1776,6 +1776,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
+    if not len(blocks):
+        return blocks.clone()
     blocks = sort_blocks(blocks) if order else blocks.clone()
     drawn = execute(blocks, size=size)  # what every step keeps
     todo = torch.arange(len(blocks), device=blocks.device)

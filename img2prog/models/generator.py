@@ -336,7 +336,7 @@ class ProgramGenerator(nn.Module):
         if settle:
             blocks = settle_programs(blocks, size=N)
         if retry and polish and C.PRIOR_RECHECK:
-            blocks = self._reconsider(target, blocks, margin, second, refine=refine, polish=polish, settled=settle)
+            blocks = self._reconsider(target, blocks, polish=polish, settled=settle)
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
@@ -384,8 +384,12 @@ class ProgramGenerator(nn.Module):
         alt = self.infer(target[shape], refine=refine, polish=polish, settle=False, refit=False,
                          sidestep=0, append=False, force=force, extend=extend, refine_rows=rows)["blocks"]
         sc = iou_batch(tgt[shape], execute(alt, size=tgt.shape[-1]))
-        if C.PRIOR_RECHECK:  # of exact drawings, one a template would write
-            sc = sc + C.PRIOR_BONUS * (exact_share(alt, tgt[shape]) > 0)
+        if C.PRIOR_RECHECK:  # of two exact drawings or more, one a template would write
+            exact = sc >= 1
+            tied = torch.zeros(len(tgt), dtype=torch.long, device=dev).index_add_(0, shape, exact.long())[shape] > 1
+            tied &= exact
+            if bool(tied.any()):
+                sc[tied] += C.PRIOR_BONUS * (exact_share(alt[tied], tgt[shape[tied]], drawn_exact=exact[tied]) > 0)
         first = first_best(sc, shape, cur)
         won = (first < len(sc)).nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
@@ -418,61 +422,53 @@ class ProgramGenerator(nn.Module):
         blocks[won] = alt[first[won]]
         return blocks
 
-    def _reconsider(self, target, blocks, margin, second, *, refine: int, polish: int,
-                    settled: bool) -> torch.Tensor:
+    def _reconsider(self, target, blocks, *, polish: int, settled: bool) -> torch.Tensor:
         """The prior check of :meth:`infer`: programs (B, K, 3, 8) drawing their target
         exactly whose canonical form (``blocks`` itself when ``settled``) is
-        implausible under the template prior are decoded again: without refinement,
-        then with each decoded block's first token set to the network's second
-        choice, not refined and refined; then each program with one block dropped is
-        polished and refitted, and each with one part's statement ID changed, its
-        arguments kept, or one part cut in two, one on the other, is drawn.  Of the
-        exact programs with a plausible canonical form, the one whose multiset of
-        block kinds templates write most often (the first of those) replaces the
-        shape's (settled when ``settled``).
-        (B, K, 3, 8) -> same."""
-        from img2prog.executor.refine import (_drops, first_best, polish_programs, refit_backs, refit_lines,
-                                              refit_loops, settle_programs)
+        implausible under the template prior are rewritten, in stages, the second
+        only for the shapes the first found nothing for: (1) each part's statement
+        ID changed, its arguments kept, and each part with a height cut in two at
+        every layer, one half with any ID; (2) each block dropped, the rest
+        polished.  Of a stage's exact programs with a plausible canonical form, the
+        one whose multiset of block kinds templates write most often (the first of
+        those) replaces the shape's (settled when ``settled``).  Rewrites, not new
+        decodings: those cost a network pass per block, for nothing more (measured on
+        the held-out shapes the check fixes).  (B, K, 3, 8) -> same."""
+        from img2prog.data.prior import load_prior
+        from img2prog.executor.refine import _drops, first_best, polish_programs, settle_programs
         from img2prog.executor.symbolic import execute
 
         tgt = target[:, 0] > 0.5
-        N, K, dev = tgt.shape[-1], margin.shape[1], blocks.device
+        N, dev = tgt.shape[-1], blocks.device
         exact = (execute(blocks, size=N) == tgt).flatten(1).all(1)
         odd = exact & (exact_share(blocks, tgt, settled=settled, drawn_exact=exact) == 0)
         odd = odd.nonzero(as_tuple=True)[0]
-        if not len(odd):
-            return blocks
-        s, k = torch.isfinite(margin[odd]).nonzero(as_tuple=True)  # blocks decoded, the first vacant one too
-        s = odd[s]
-        forced = torch.full((len(s), K), -1, dtype=torch.long, device=dev)
-        forced[torch.arange(len(s), device=dev), k] = second[s, k]
-        shape = torch.cat([odd, s, s])
-        force = torch.cat([torch.full((len(odd), K), -1, dtype=torch.long, device=dev), forced, forced])
-        rows = torch.cat([torch.zeros(len(odd) + len(s), dtype=torch.bool, device=dev),
-                          torch.ones(len(s), dtype=torch.bool, device=dev)])
-        alt = self.infer(target[shape], refine=refine, polish=polish, settle=settled, refit=False, sidestep=0,
-                         append=False, force=force, refine_rows=rows)["blocks"]
-        # then each program with one block dropped, polished and refitted: a part written
-        # twice over, once as templates would not (a bar beside a sideboard)
-        dropped, owner = _drops(blocks[odd])
-        goal = tgt[odd[owner]]
-        fixed = polish_programs(goal, dropped, rounds=polish)
-        fixed = polish_programs(goal, refit_loops(goal, refit_lines(goal, refit_backs(goal, fixed))), rounds=polish)
-        # and each part drawn as another part of the same arguments (a locker as a bar)
-        swapped, sowner = _id_swaps(blocks[odd])
-        split, powner = _splits(blocks[odd])  # or as two parts, one on the other
-        swapped, sowner = torch.cat([swapped, split]), torch.cat([sowner, powner])
-        same = (execute(swapped, size=N) == tgt[odd[sowner]]).flatten(1).all(1)
-        swapped, sowner = swapped[same], sowner[same]
-        alt = torch.cat([alt, settle_programs(fixed, size=N) if settled else fixed,
-                         settle_programs(swapped, size=N) if settled else swapped])
-        shape = torch.cat([shape, odd[owner], odd[sowner]])
-        # the most common of the plausible ones (the first of those as common)
-        share = exact_share(alt, tgt[shape], settled=settled)
-        first = first_best(share, shape, share.new_zeros(len(tgt)))
-        won = (first < len(alt)).nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
-        blocks[won] = alt[first[won]]
+
+        def rewrites(odd):  # a locker written as a bar; a seat and the base under it as one base
+            (sw, so), (sp, po) = _id_swaps(blocks[odd]), _splits(blocks[odd])
+            alt, owner = torch.cat([sw, sp]), torch.cat([so, po])
+            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)  # before the costlier tests
+            alt, owner = alt[fits], owner[fits]
+            same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
+            alt, owner = alt[same], owner[same]
+            return (settle_programs(alt, size=N) if settled else alt), odd[owner]
+
+        def drops(odd):  # a part written twice over, once as templates would not
+            dropped, owner = _drops(blocks[odd])
+            goal = tgt[odd[owner]]
+            fixed = polish_programs(goal, dropped, rounds=min(polish, C.PRIOR_DROP_ROUNDS))
+            return (settle_programs(fixed, size=N) if settled else fixed), odd[owner]
+
+        for stage in (rewrites, drops):  # cheap first
+            if not len(odd):
+                break
+            alt, shape = stage(odd)
+            share = exact_share(alt, tgt[shape], settled=settled)
+            first = first_best(share, shape, share.new_zeros(len(tgt)))
+            won = (first < len(alt)).nonzero(as_tuple=True)[0]
+            blocks[won] = alt[first[won]]
+            odd = odd[(first[odd] == len(alt))]
         return blocks
 
 
