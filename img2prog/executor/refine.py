@@ -558,6 +558,18 @@ def _iou_over_rest(occ: torch.Tensor, target: torch.Tensor, rest: torch.Tensor, 
     return (base_i[which] + gain) / (base_u[which] + extra).clamp(min=1)
 
 
+def _near_misses(target: torch.Tensor, blocks: torch.Tensor, least: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The refits' selection: (B,) IoU of programs ``blocks`` with ``target`` (B, N, N, N)
+    bool, and (B, N, N, N) their wrong voxels in the shapes drawn with an IoU in
+    [``least``, 1) (none elsewhere)."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    drawn = execute(blocks, size=target.shape[-1])
+    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    return cur, (drawn ^ target) & ((cur < 1) & (cur >= least))[:, None, None, None]
+
+
 def _back_grid(device) -> torch.Tensor:
     """(G, 4) the :func:`refit_backs` edits ``(dh, dt, tilt, ds)``: bottom face moved by
     dh (the parts under it following), top face by dt, the tilt set, the a1 start
@@ -663,7 +675,6 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     from itertools import product
 
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
 
     N = target.shape[-1]
     target = target.bool()
@@ -671,10 +682,7 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     lines = blocks[..., 0] == C.ID_LINE  # (B, K, 3)
     if not bool(lines.any()):
         return blocks
-    drawn = execute(blocks, size=N)
-    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
-    near_miss = (cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)
-    wrong = (drawn ^ target) & near_miss[:, None, None, None]
+    cur, wrong = _near_misses(target, blocks, C.LINE_REFIT_MIN_IOU)
     b, k, st = (lines & wrong.flatten(1).any(1)[:, None, None]).nonzero(as_tuple=True)
     if not len(b):
         return blocks
@@ -728,7 +736,6 @@ def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         (B, K, 3, 8) int64.
     """
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
 
     N = target.shape[-1]
     target = target.bool()
@@ -741,10 +748,7 @@ def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         (tok[..., 0] == C.ID_TRANSLATE) & draw[..., 1] & (tok[..., 2] == C.ID_VACANT))
     if not bool(wrap.any()):
         return blocks
-    drawn = execute(blocks, size=N)
-    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
-    near_miss = (cur < 1) & (cur >= C.LOOP_REFIT_MIN_IOU)
-    wrong = (drawn ^ target) & near_miss[:, None, None, None]
+    cur, wrong = _near_misses(target, blocks, C.LOOP_REFIT_MIN_IOU)
     # every such part: the copies it misses lie away from it, anywhere along an axis
     b, k = (wrap & wrong.flatten(1).any(1)[:, None]).nonzero(as_tuple=True)
     grid = _loop_grid(blocks.device)
