@@ -182,9 +182,10 @@ class ProgramGenerator(nn.Module):
                 ``args`` stay the network's.
             retry: shapes still not drawn exactly with an IoU of at least
                 ``C.RETRY_MIN_IOU`` are decoded again, once for each of their
-                ``retry`` least certain blocks (every block, up to
-                ``C.RETRY_ALL_BLOCKS``, from ``C.RETRY_ALL_MIN_IOU``) (up to the first vacant one) with that
-                block's first token set to the network's second choice (a block
+                ``retry`` least certain blocks (up to the first vacant one; every
+                such block, up to ``C.RETRY_ALL_BLOCKS``, for shapes drawn with an
+                IoU of at least ``C.RETRY_ALL_MIN_IOU``) with that block's first
+                token set to the network's second choice (a block
                 missed, a block added where the program should stop, a wrong part),
                 refined and polished alike; the best drawing is kept when it raises
                 the IoU.  Shapes not drawn exactly whose first decoding refinement
@@ -195,10 +196,10 @@ class ProgramGenerator(nn.Module):
                 unchanged (:func:`img2prog.executor.refine.settle_programs`): how
                 template labels write the same voxels.  With ``retry`` and
                 ``polish``, a program drawing its input exactly that no template
-                would write (:mod:`img2prog.data.prior`) is decoded again, as in a
-                retry but every block once, and rewritten (a block dropped, a
-                part's ID changed, a part cut in two; ``C.PRIOR_RECHECK``); of the
-                exact programs templates would write, the most common replaces it.
+                would write (:mod:`img2prog.data.prior`) is rewritten (a part's ID
+                changed, a part cut in two, a block dropped; ``C.PRIOR_RECHECK``); of
+                the exact programs templates would write, the most common replaces
+                it.
             refit: with ``polish``, the tilted backs and the segments of shapes
                 still not drawn exactly are refitted, parts drawn once are tried
                 in translation loops (:func:`img2prog.executor.refine.refit_backs`,
@@ -396,7 +397,6 @@ class ProgramGenerator(nn.Module):
         blocks[won] = alt[first[won]]
         return blocks
 
-
     def _append_again(self, target, blocks, *, refine: int, polish: int) -> torch.Tensor:
         """The second append of :meth:`infer`: shapes still not drawn exactly, within
         ``C.RETRY_MIN_IOU``, are decoded on from their program as it stands after the
@@ -472,6 +472,10 @@ class ProgramGenerator(nn.Module):
         return blocks
 
 
+_PART_IDS = tuple(i for i in range(C.ID_LEG_CUBOID, C.ID_TRANSLATE) if i != C.ID_LINE)
+"""The statement IDs a part's box can be rewritten as (a segment's arguments are no box)."""
+
+
 def _id_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Every program of ``blocks`` (B, K, 3, 8) with one part's statement ID (a draw, or
     a loop's body) replaced by another draw ID, the arguments kept: (S, K, 3, 8) and
@@ -479,7 +483,7 @@ def _id_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     tok = blocks[..., 0]
     part = (tok != C.ID_VACANT) & (tok != C.ID_TRANSLATE) & (tok != C.ID_ROTATE)
     b, k, st = part.nonzero(as_tuple=True)
-    ids = torch.tensor([i for i in range(1, C.ID_TRANSLATE) if i != C.ID_LINE], device=blocks.device)
+    ids = torch.tensor(_PART_IDS, device=blocks.device)
     b, k, st = (x.repeat_interleave(len(ids)) for x in (b, k, st))
     new = ids.repeat(len(b) // len(ids))
     keep = new != tok[b, k, st]
@@ -497,13 +501,14 @@ def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     indices (S,)."""
     from itertools import product
 
+    from img2prog.executor.refine import _id_mask
+
     tok = blocks[..., 0]
-    plain = _id_vertical(tok[..., 0]) & (tok[..., 1] == C.ID_VACANT) & (blocks[..., 0, 4] >= 2)
+    plain = _id_mask(tok[..., 0], C.VERTICAL_EXTENTS) & (tok[..., 1] == C.ID_VACANT) & (blocks[..., 0, 4] >= 2)
     plain &= (tok[:, -1:, 0] == C.ID_VACANT)  # room for the second half
     b, k = plain.nonzero(as_tuple=True)
-    ids = [i for i in range(1, C.ID_TRANSLATE) if i != C.ID_LINE]
     out, owner = [], []
-    for cut, new, low in product(range(1, int(blocks[..., 0, 4].max()) if len(b) else 1), ids, (0, 1)):
+    for cut, new, low in product(range(1, int(blocks[..., 0, 4].max()) if len(b) else 1), _PART_IDS, (0, 1)):
         t = blocks[b, k, 0, 4]
         sel = t > cut
         if not bool(sel.any()):
@@ -525,12 +530,6 @@ def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     if not out:
         return blocks[:0], b[:0]
     return _mask_unused(torch.cat(out)), torch.cat(owner)
-
-
-def _id_vertical(tok: torch.Tensor) -> torch.Tensor:
-    mask = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=tok.device)
-    mask[list(C.VERTICAL_EXTENTS)] = True
-    return mask[tok.clamp(0, C.VOCAB_SIZE - 1)]
 
 
 def exact_share(programs: torch.Tensor, target: torch.Tensor, *, settled: bool = False,
