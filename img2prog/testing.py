@@ -57,3 +57,17 @@ def programs(*, blocks_only: bool = False, max_statements: int = 6):
     return st.integers(0, 2**32 - 1).map(
         lambda s: random_program(np.random.default_rng(s), blocks_only=blocks_only,
                                  max_statements=max_statements))
+
+
+def held_out_shape(index: int, *, seed: int = 1_000_003):
+    """Shape ``index`` of ``evaluate generator``'s held-out stream (tables and chairs):
+    its canonical label (1, K, 3, 8) and its voxels as an input (1, 1, N, N, N) float."""
+    import torch
+
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.refine import settle_programs
+    from img2prog.executor.symbolic import execute
+
+    raw = sample_blocks({"table": 1.0, "chair": 1.0}, index + 1, [seed], settle=False)[0]
+    truth = settle_programs(torch.from_numpy(raw[index:]))
+    return truth, execute(truth).unsqueeze(1).float()

@@ -117,16 +117,12 @@ def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
     import torch
 
     from img2prog.core import constants as C
-    from img2prog.data.programs import sample_blocks
-    from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
     from img2prog.inference import load_generator
     from img2prog.models.generator import ProgramGenerator
+    from img2prog.testing import held_out_shape
 
     model = load_generator()
-    raw = sample_blocks({"table": 1.0, "chair": 1.0}, 947, [1_000_003], settle=False)[0]  # the evaluation's
-    truth = settle_programs(torch.from_numpy(raw[946:]))
-    target = execute(truth).unsqueeze(1).float()
+    truth, target = held_out_shape(946)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert torch.equal(got, truth)
     # the later steps find it too: every block retried, appending again, the prior's check
@@ -144,16 +140,13 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
     # its other parts are right does the network add them
     import torch
 
-    from img2prog.data.programs import sample_blocks
     from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
     from img2prog.inference import load_generator
     from img2prog.models.generator import ProgramGenerator
+    from img2prog.testing import held_out_shape
 
     model = load_generator()
-    raw = sample_blocks({"table": 1.0, "chair": 1.0}, 1591, [1_000_003], settle=False)[0]  # the evaluation's
-    truth = settle_programs(torch.from_numpy(raw[1590:]))
-    target = execute(truth).unsqueeze(1).float()
+    truth, target = held_out_shape(1590)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]

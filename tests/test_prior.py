@@ -111,27 +111,9 @@ def test_prior_accepts_torch_blocks():
 _SHIPPED = __import__("img2prog.inference", fromlist=["x"]).shipped_weights("generator").is_file()
 
 
-@pytest.fixture(scope="module")
-def held_out():
-    """The evaluation's first 4,098 template programs, raw (``evaluate generator``'s stream)."""
-    from img2prog.data.programs import sample_blocks
-
-    return sample_blocks({"table": 1.0, "chair": 1.0}, 4098, [1_000_003], settle=False)[0]
-
-
-def _shape(raw, i):
-    import torch
-
-    from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
-
-    truth = settle_programs(torch.from_numpy(raw[i:i + 1]))
-    return truth, execute(truth).unsqueeze(1).float()
-
-
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
 @pytest.mark.parametrize("index", [1157, 4097])
-def test_shipped_generator_prefers_programs_templates_write(monkeypatch, held_out, index):
+def test_shipped_generator_prefers_programs_templates_write(monkeypatch, index):
     # held-out shape 1157: a square base under a round support; the first decoding draws it
     # exactly as a taller support with bars at the base's corners, which no template writes
     # (the network's unrefined decoding writes the label).  4097: a seat's side panels
@@ -141,9 +123,10 @@ def test_shipped_generator_prefers_programs_templates_write(monkeypatch, held_ou
 
     from img2prog.executor import execute
     from img2prog.inference import load_generator
+    from img2prog.testing import held_out_shape
 
     model = load_generator()
-    truth, target = _shape(held_out, index)
+    truth, target = held_out_shape(index)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert torch.equal(got, truth)
     monkeypatch.setattr(C, "PRIOR_RECHECK", False)
