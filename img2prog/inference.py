@@ -49,6 +49,70 @@ def load_neural_executor(path: str | os.PathLike | None = None, *, device=None):
     return model.to(device or "cpu").eval()
 
 
+def infer_batches(model, batches, *, workers: int = 1, **search):
+    """``model.infer(x, **search)["blocks"]`` of each (B, 1, N, N, N) occupancy batch
+    (bool or float) of the iterable ``batches``, yielded in order, on the CPU.
+
+    With ``workers`` > 1 on the CPU the batches go to that many processes (``spawn``),
+    torch's threads shared out among them: the search after decoding (polish, retries,
+    settling) runs mostly as Python and small tensor ops on one core, so one process per
+    core does more than threads within one.  Each batch is inferred whole by one worker,
+    so the programs are those of ``workers=1``.  On other devices ``workers`` is ignored.
+    """
+    from img2prog.core.errors import Img2ProgError
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise Img2ProgError(f"workers: expected an integer >= 1, got {workers!r}")
+    dev = next(model.parameters()).device
+    if workers == 1 or dev.type != "cpu":
+        for x in batches:
+            yield model.infer(x.to(dev).float(), **search)["blocks"]
+        return
+    import multiprocessing as mp
+
+    threads = max(1, torch.get_num_threads() // workers)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    with mp.get_context("spawn").Pool(workers, initializer=_init_infer_worker,
+                                      initargs=(model.cfg, state, threads, search)) as pool:
+        for blocks in pool.imap(_infer_task, (x.cpu() for x in batches), chunksize=1):
+            yield blocks
+
+
+def pool_size(workers: int, batches: int) -> int:
+    """``workers`` processes for ``batches`` batches; 0: one per usable core, at most
+    one per batch."""
+    from img2prog.core.memory import usable_cores
+
+    return max(1, min(usable_cores(), batches)) if workers == 0 else workers
+
+
+_WORKER: dict = {}
+
+
+def _init_infer_worker(cfg, state, threads: int, search: dict) -> None:
+    import signal
+
+    from img2prog.core.memory import keep_freed_memory
+    from img2prog.models.generator import ProgramGenerator
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    try:
+        model = ProgramGenerator(cfg)
+        model.load_state_dict(state)
+        model.eval().infer(torch.zeros(1, 1, *(cfg.grid,) * 3), **search)  # first-call set-up, before any batch
+        _WORKER.update(model=model, search=search)
+    except Exception as e:  # raised with the first task: a pool respawns workers whose initializer fails
+        _WORKER["error"] = e
+
+
+def _infer_task(x: torch.Tensor) -> torch.Tensor:
+    if "error" in _WORKER:
+        raise _WORKER["error"]
+    return _WORKER["model"].infer(x.float(), **_WORKER["search"])["blocks"]
+
+
 def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]:
     """Load one shape file or every shape file below a folder, in the program frame.
 
@@ -85,14 +149,15 @@ def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]
 
 
 def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batch_size: int = 64,
-                 progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
+                 workers: int = 1, progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
                  polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS, settle: bool = True) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
     ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
     and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means, also
     per first-level folder of ``src`` as ``by_folder`` when there are several).
     ``refine``, ``polish``, ``retry`` and ``settle`` as in
-    :meth:`~img2prog.models.generator.ProgramGenerator.infer`."""
+    :meth:`~img2prog.models.generator.ProgramGenerator.infer`; ``workers`` as in
+    :func:`infer_batches` (0: :func:`pool_size`)."""
     from tqdm import tqdm
 
     from img2prog.dsl.encoding import from_blocks
@@ -109,13 +174,19 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, lines = [], []
+    chunks = [shapes[s:s + batch_size] for s in range(0, len(shapes), batch_size)]
+
+    def batches():
+        for chunk in chunks:
+            x = torch.from_numpy(np.stack([v for _, v, _ in chunk])).float().unsqueeze(1)
+            if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
+                x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
+            yield x > 0.5
+
+    workers = pool_size(workers, len(chunks))
     bar = tqdm(total=len(shapes), desc="infer", unit="shape", disable=not progress)
-    for s in range(0, len(shapes), batch_size):
-        chunk = shapes[s:s + batch_size]
-        x = torch.from_numpy(np.stack([v for _, v, _ in chunk])).to(device).float().unsqueeze(1)
-        if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
-            x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
-        blocks = model.infer(x, refine=refine, polish=polish, retry=retry, settle=settle)["blocks"]
+    for chunk, blocks in zip(chunks, infer_batches(model, batches(), workers=workers, refine=refine,
+                                                   polish=polish, retry=retry, settle=settle)):
         pred = execute(blocks).cpu().numpy()
         for (name, vox, folder), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
             prog = from_blocks(blk)
@@ -150,10 +221,13 @@ def _means(rows: list[dict]) -> dict:
 
 
 def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0,
-                refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS,
-                settle: bool = True) -> dict:
+                workers: int = 1, refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS,
+                retry: int = C.RETRY_BLOCKS, settle: bool = True) -> dict:
     """ms per shape of greedy program inference (canvas execution, ``refine``, ``polish``,
-    ``retry`` and ``settle`` included)."""
+    ``retry`` and ``settle`` included) over ``count`` template shapes in batches of
+    ``batch``, spread over ``workers`` processes as in :func:`infer_batches` (their
+    start-up and one warm-up batch each not timed)."""
+    import threading
     import time
 
     from img2prog.data.programs import sample_blocks
@@ -162,14 +236,33 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     device = torch.device(device or "cpu")
     model = load_generator(weights, device=device)
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
-    x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
-    model.infer(x[:batch], refine=refine, polish=polish, retry=retry, settle=settle)  # warm-up
-    t0 = time.perf_counter()
-    for s in range(0, count, batch):
-        model.infer(x[s:s + batch], refine=refine, polish=polish, retry=retry, settle=settle)
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    dt = time.perf_counter() - t0
+    x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1)
+    workers = workers if device.type == "cpu" else 1
+    warm = workers
+    timed = threading.Event()
+
+    def feed():
+        for _ in range(warm):
+            yield x[:batch]
+        timed.wait()  # the pool's feeder thread holds the timed batches back until the clock runs
+        for s in range(0, count, batch):
+            yield x[s:s + batch]
+
+    threads = torch.get_num_threads()
+    out = infer_batches(model, feed(), workers=workers, refine=refine, polish=polish, retry=retry, settle=settle)
+    try:
+        for _ in range(warm):
+            next(out)
+        t0 = time.perf_counter()
+        timed.set()
+        for _ in out:
+            pass
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        dt = time.perf_counter() - t0
+    finally:
+        timed.set()
+        out.close()
     return {"batch": batch, "refine": refine, "polish": polish, "retry": retry, "settle": settle, "shapes": count,
-            "ms_per_shape": round(1000 * dt / count, 3), "device": str(device),
-            "threads": torch.get_num_threads(), "load_average": round(os.getloadavg()[0], 2)}
+            "ms_per_shape": round(1000 * dt / count, 3), "device": str(device), "workers": workers,
+            "threads": max(1, threads // workers), "load_average": round(os.getloadavg()[0], 2)}

@@ -49,6 +49,26 @@ def test_folders_are_reported_apart(tmp_path, tiny_weights):
     assert abs(m["by_folder"]["chairs"]["iou"] - chair_iou) < 1e-9
 
 
+def test_infer_folder_workers_give_the_same_programs(tmp_path, tiny_weights):
+    from img2prog.data.shards import SampleSetConfig, write_sample_set
+
+    write_sample_set(tmp_path / "s", SampleSetConfig("chair", seed=3, count=5), progress=False)
+    texts = []
+    for workers in (1, 2):  # 3 batches of 2: both workers get one
+        infer_folder(tmp_path / "s", tmp_path / f"w{workers}", weights=tiny_weights, batch_size=2,
+                     workers=workers, progress=False, pictures=False)
+        texts.append((tmp_path / f"w{workers}" / "programs.jsonl").read_text())
+    assert texts[0] == texts[1] and len(texts[0].splitlines()) == 5
+
+
+def test_infer_batches_checks_workers(tiny_weights):
+    from img2prog.core.errors import Img2ProgError
+    from img2prog.inference import infer_batches, load_generator
+
+    with pytest.raises(Img2ProgError, match="workers: expected an integer >= 1, got 0"):
+        next(infer_batches(load_generator(tiny_weights), [], workers=0))
+
+
 def test_find_shapes_errors(tmp_path):
     from img2prog.core.errors import InputError
 
@@ -90,6 +110,26 @@ def test_shipped_generator_infers_a_template_shape():
     polished = model.infer(target.unsqueeze(1).float(), refine=6, polish=4)["blocks"]
     polished = float(iou_batch(target, execute(polished)).mean())
     assert alone >= 0.9 and refined >= 0.97 and polished >= refined  # 5,000 held-out shapes: 0.962, 0.993, 0.998
+
+
+def test_shipped_generator_infers_an_empty_shape():
+    import torch
+
+    from img2prog.inference import load_generator
+
+    # the full search: an empty drawing is exact, and the prior's check must cope with
+    # a program of no blocks (it found none to drop)
+    target = torch.zeros(2, 1, 32, 32, 32)
+    target[1, 0, 8:20, 4:6, 8:20] = 1
+    blocks = load_generator().infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert not blocks[0].any() and blocks[1].any()
+
+
+def test_bench_infer_over_two_workers():
+    from img2prog.inference import bench_infer
+
+    res = bench_infer(batch=2, count=4, workers=2, refine=0, polish=0, retry=0)
+    assert res["workers"] == 2 and res["threads"] >= 1 and res["shapes"] == 4 and res["ms_per_shape"] > 0
 
 
 @pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")

@@ -125,16 +125,18 @@ def cmd_bench(a) -> int:
         print(json.dumps(bench_executor(count=a.count or 1024, batch_sizes=a.batch or [1, 256], size=a.size or 32,
                                         seconds=a.seconds, device=_device(a.device), seed=a.seed), indent=1))
     elif a.what == "infer":
-        from img2prog.inference import bench_infer
+        from img2prog.inference import bench_infer, pool_size
 
+        count = a.count or 256
         for bs in a.batch or [64]:
-            print(json.dumps(bench_infer(batch=bs, count=a.count or 256, weights=a.weights,
+            workers = pool_size(0 if a.workers is None else _workers(a.workers), -(-count // bs))
+            print(json.dumps(bench_infer(batch=bs, count=count, weights=a.weights, workers=workers,
                                          device=_device(a.device), seed=a.seed, **_search(a))))
     else:
         from img2prog.cli.render_commands import bench_render
 
         print(json.dumps(bench_render(programs=a.count or 200, views=a.views, size=a.size or 128,
-                                      workers=a.workers, seed=a.seed), indent=1))
+                                      workers=2 if a.workers is None else a.workers, seed=a.seed), indent=1))
     return 0
 
 
@@ -151,13 +153,14 @@ def cmd_evaluate(a) -> int:
         model = load_generator(a.weights, device=dev)
         search = _search(a)
         res = {**search, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
-                                              progress=not a.quiet, **search)}
+                                              progress=not a.quiet, workers=_workers(a.workers, auto=True),
+                                              **search)}
     else:
         for opt in ("refine", "polish", "retry"):
             if getattr(a, opt) is not None:
                 raise InputError(f"--{opt} is an option of `evaluate generator`")
-        if a.no_settle:
-            raise InputError("--no-settle is an option of `evaluate generator`")
+        if a.no_settle or a.workers:
+            raise InputError(f"--{'no-settle' if a.no_settle else 'workers'} is an option of `evaluate generator`")
         from img2prog.inference import load_neural_executor
         from img2prog.training.executor import evaluate_executor
 
@@ -185,11 +188,19 @@ def _search(a) -> dict:
     return out
 
 
+def _workers(n: int, *, auto: bool = False) -> int:
+    """--workers, checked (0 means one per usable core where ``auto``)."""
+    if n < (0 if auto else 1):
+        raise InputError(f"--workers: expected a count >= {0 if auto else 1}, got {n}")
+    return n
+
+
 def cmd_infer(a) -> int:
     from img2prog.inference import infer_folder
 
     rows = infer_folder(a.shapes, a.out, weights=a.weights, device=_device(a.device), batch_size=a.batch_size,
-                        progress=not a.quiet, pictures=not a.no_png, **_search(a))
+                        workers=_workers(a.workers, auto=True), progress=not a.quiet, pictures=not a.no_png,
+                        **_search(a))
     ious = [r["iou"] for r in rows]
     print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
     folders = sorted({r["folder"] for r in rows})
@@ -314,6 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--out", required=True, type=Path)
     i.add_argument("--weights", help="generator checkpoint (default: the shipped weights)")
     i.add_argument("--batch-size", type=int, default=64)
+    i.add_argument("--workers", type=int, default=0,
+                   help="CPU processes, each inferring whole batches (default 0: one per usable core)")
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
@@ -334,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--retry", type=int, metavar="B", help="generator: " + RETRY_HELP)
     ev.add_argument("--no-settle", action="store_true", help="generator: " + SETTLE_HELP)
     ev.add_argument("--threads", type=int)
+    ev.add_argument("--workers", type=int, default=0,
+                    help="generator: CPU processes, each inferring whole batches (default 0: one per usable core)")
     ev.add_argument("--device")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(run=cmd_evaluate)
@@ -372,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")
     b.add_argument("--size", type=int, help="grid side (executor 32) or image side (render 128)")
     b.add_argument("--views", type=int, default=5, help="render: views per program")
-    b.add_argument("--workers", type=int, default=2, help="render: processes")
+    b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core)")
     b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--device")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from img2prog.core import constants as C
 from img2prog.core.errors import Img2ProgError, InputError
+from img2prog.core.memory import usable_cores
 
 __all__ = ["add_parsers", "cmd_render_dataset", "cmd_render", "cmd_contact_sheet", "bench_render",
            "parse_categories"]
@@ -111,7 +112,7 @@ def bench_render(*, programs: int = 200, views: int = 5, size: int = C.RENDER_SI
         "overall_per_s": round(res["samples"] / total, 1), "seconds": round(total, 2),
         "samples_per_cpu_s": round(res["samples"] / cpu, 1) if cpu > 0 else None,
         "steady_samples_per_cpu_s": round(later / steady_cpu, 1) if steady_cpu > 0 else None,
-        "cpu": platform.processor() or platform.machine(), "cores": _cores(),
+        "cpu": platform.processor() or platform.machine(), "cores": usable_cores(),
     }
 
 
@@ -121,15 +122,6 @@ def _cpu_seconds() -> float:
 
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def _cores() -> int:
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def add_parsers(sub) -> None:

@@ -1,4 +1,5 @@
-"""Process-level memory tuning for the ``img2prog`` command.
+"""Process-level resources for the ``img2prog`` command: memory tuning and the cores
+this process may use.
 
 glibc's malloc hands large freed blocks back to the OS and faults them in again on the
 next allocation; a batched execution that allocates an 8 MB grid per call then spends
@@ -13,7 +14,7 @@ import ctypes
 import ctypes.util
 import os
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "usable_cores"]
 
 _M_TRIM_THRESHOLD = -1  # glibc's mallopt parameter numbers (malloc.h)
 _M_MMAP_THRESHOLD = -3
@@ -34,3 +35,11 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to tune
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP)) and bool(mallopt(_M_TRIM_THRESHOLD, _KEEP))
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1

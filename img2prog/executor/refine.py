@@ -282,8 +282,11 @@ def _bits(grids: torch.Tensor, *, packed: bool = False) -> torch.Tensor:
     :func:`img2prog.metrics.shape.count_bits`."""
     from img2prog.executor.symbolic import _pack
 
-    x = (grids if packed else _pack(grids, torch.uint8)).reshape(grids.shape[0], -1).contiguous()
-    return x.view(torch.int64) if x.shape[1] % 8 == 0 else x
+    x = (grids if packed else _pack(grids, torch.uint8)).flatten(1).contiguous()
+    if x.shape[1] % 8:
+        return x
+    # an empty batch may keep the odd storage offset of _pack's byte slice: no view
+    return x.view(torch.int64) if len(x) else x.new_zeros(0, x.shape[1] // 8, dtype=torch.int64)
 
 
 def _dilate(mask: torch.Tensor, r: int) -> torch.Tensor:

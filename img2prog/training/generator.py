@@ -37,7 +37,7 @@ PRESETS = {
 def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = 1_000_003,
                        categories=("table", "chair"), batch: int = 250, device=None,
                        progress: bool = False, refine: int = 0,
-                       polish: int = 0, retry: int = 0, settle: bool = True) -> dict:
+                       polish: int = 0, retry: int = 0, settle: bool = True, workers: int = 1) -> dict:
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
@@ -50,13 +50,16 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     it written as one part, crossing bars whose ends hide in each other), token accuracy over the
     live steps, mean IoU of the symbolically executed prediction, and the share of labels that
     settling rewrote (``labels_settled``), overall and per category; ``refine``,
-    ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`.
+    ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`; ``workers``
+    as in :func:`img2prog.inference.infer_batches` (the same figures; 0:
+    :func:`~img2prog.inference.pool_size`).
     """
     from tqdm import tqdm
 
     from img2prog.data.programs import sample_blocks
     from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
+    from img2prog.inference import infer_batches, pool_size
     from img2prog.metrics.shape import iou_batch
 
     device = torch.device(device or next(model.parameters()).device)
@@ -66,13 +69,23 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     raw, cats = sample_blocks({c: 1.0 for c in categories}, count, seed, settle=False)
     keys = ("n", "exact", "exact_in_order", "voxel_exact", "tok_ok", "tok_n", "iou", "relabelled")
     stats = {c: dict.fromkeys(keys, 0) for c in ["all", *categories]}
-    for s in tqdm(range(0, count, batch), desc="evaluate", disable=not progress):
-        template = torch.from_numpy(raw[s:s + batch]).to(device)
-        gt = settle_programs(template)  # the labels, as sample_blocks writes them
+    starts = range(0, count, batch)
+    labelled = []  # (template, label, target) per batch, made ahead of the inference that needs them
+
+    def targets():
+        for s in starts:
+            template = torch.from_numpy(raw[s:s + batch]).to(device)
+            gt = settle_programs(template)  # the labels, as sample_blocks writes them
+            labelled.append((template, gt, execute(gt, size=N)))
+            yield labelled[-1][2].unsqueeze(1)
+
+    preds = infer_batches(model, targets(), workers=pool_size(workers, len(starts)), refine=refine, polish=polish, retry=retry,
+                          settle=False)
+    for i, (s, pred) in enumerate(tqdm(zip(starts, preds), total=len(starts), desc="evaluate",
+                                       disable=not progress)):
+        (template, gt, target), labelled[i] = labelled[i], None
+        pred = pred.to(device)
         relabelled = (gt != template).flatten(1).any(1)
-        target = execute(gt, size=N)
-        pred = model.infer(target.unsqueeze(1).float(), refine=refine, polish=polish, retry=retry,
-                           settle=False)["blocks"]
         # the canonical form sorts the blocks; the order as decoded is scored too
         in_order = settle_programs(pred, size=N, order=False) if settle else pred
         pred = settle_programs(pred, size=N) if settle else pred

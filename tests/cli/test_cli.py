@@ -83,6 +83,9 @@ def test_show_and_metrics(prog, tmp_path, capsys):
     (["evaluate", "executor", "--polish", "2"], "--polish is an option of `evaluate generator`"),
     (["evaluate", "executor", "--retry", "1"], "--retry is an option of `evaluate generator`"),
     (["infer", "{good}", "--out", "{tmp}/i", "--retry", "-3"], "--retry: expected a count >= 0, got -3"),
+    (["infer", "{good}", "--out", "{tmp}/i", "--workers", "-1"], "--workers: expected a count >= 0, got -1"),
+    (["bench", "infer", "--workers", "0"], "--workers: expected a count >= 1, got 0"),
+    (["evaluate", "executor", "--workers", "2"], "--workers is an option of `evaluate generator`"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, args, message):
     (tmp_path / "bad.prog").write_text("Draw(Top, Square, P=(7, 0, 0), G=(2, 11))\nDraw(Top, Square, P=(x, 0, 0), G=(2, 11))\n")
