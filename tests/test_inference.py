@@ -193,6 +193,25 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
     assert not torch.equal(execute(got), execute(truth))
 
 
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_adds_missed_beams(monkeypatch):
+    # held-out shape 2135 of the third stream: a chair whose two one-voxel chair beams the
+    # network leaves out; the missed-part step adds them as a pair
+    import torch
+
+    from img2prog.core import constants as C
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+    from img2prog.testing import held_out_shape
+
+    model = load_generator()
+    truth, target = held_out_shape(2135, seed=3_000_003)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+    monkeypatch.setattr(C, "MISSED_MIN_IOU", 1.1)
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert not torch.equal(execute(got), execute(truth))
+
+
 @pytest.mark.skipif(not shipped_weights("executor").is_file(), reason="no shipped executor weights")
 def test_shipped_neural_executor_draws_held_out_blocks():
     from img2prog.inference import load_neural_executor

@@ -56,8 +56,8 @@ decoding refinement changed (at any IoU: 0.9974 exact against 0.9962 within
 are drawn: a panel grown over a later part's voxels raises the IoU then and costs it in
 the end."""
 PRIOR_RECHECK: bool = True
-"""Inference decodes again the programs drawing their input exactly that no template
-would write, and keeps the first exact one that a template would
+"""Inference rewrites the programs drawing their input exactly that no template would
+write, and keeps the exact rewrite a template would that templates write most often
 (:mod:`img2prog.data.prior`)."""
 PRIOR_DROP_ROUNDS: int = 2
 """Polish rounds after a block is dropped in the prior's check (a part written twice
@@ -92,6 +92,12 @@ LOOP_REFIT: tuple[int, int] = (5, 26)
 the copies spanning up to 26 voxels along one axis (318 wraps per part)."""
 LOOP_REFIT_MIN_IOU: float = 0.9
 """Parts are wrapped in loops only in shapes drawn at least this well (a copy missed)."""
+MISSED_MAX_VOXELS: int = 64
+MISSED_MIN_IOU: float = 0.98
+"""Inference adds a block for parts the program misses (:func:`img2prog.executor.refine.missed_parts`,
+as each of ``MISSED_PART_IDS``) in shapes drawn at least ``MISSED_MIN_IOU`` well,
+nothing drawn outside them, at most ``MISSED_MAX_VOXELS`` voxels missing: small parts
+(a pair of one-voxel chair beams) that the network leaves out and no retry brings back."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.
@@ -117,6 +123,8 @@ ID_BACK_SUPPORT = 18
 ID_TRANSLATE = 19
 ID_ROTATE = 20
 ID_END = 21
+MISSED_PART_IDS: tuple[int, ...] = (ID_CHAIR_BEAM, ID_HORIZONTAL_BAR, ID_LEG_CUBOID)
+"""The parts a missed box is tried as (corner-anchored boxes; ``MISSED_MAX_VOXELS``)."""
 
 ARG_COUNTS: tuple[int, ...] = (0, 6, 6, 5, 5, 6, 5, 5, 5, 5, 6, 6, 6, 6, 6, 7, 6, 7, 6, 4, 2, 0)
 """Number of arguments of each statement ID (index = ID)."""

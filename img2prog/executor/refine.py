@@ -719,6 +719,67 @@ def _loop_grid(device) -> torch.Tensor:
 
 
 @torch.no_grad()
+def missed_parts(target: torch.Tensor, blocks: torch.Tensor, *, ids=C.MISSED_PART_IDS,
+                 most: int = C.MISSED_MAX_VOXELS) -> tuple[torch.Tensor, torch.Tensor]:
+    """Programs that add one block for a part ``blocks`` miss: each connected group of
+    the target's voxels the program does not draw (of at most ``most`` voxels in all)
+    as the box around it, alone, two equal boxes apart along one axis as a ``T(2)``
+    loop, and four as a 2 x 2 grid of loops, each box written as each corner-anchored
+    part of ``ids`` (a pair of chair beams of one voxel, which the network leaves out).
+    Only programs with room for a block and no voxel drawn outside the target.
+    (B, N, N, N) bool, (B, K, 3, 8) -> (M, K, 3, 8) candidates and (M,) their shapes."""
+    from itertools import combinations
+
+    import numpy as np
+    from scipy import ndimage
+
+    from img2prog.executor.symbolic import execute
+
+    dev, N = blocks.device, target.shape[-1]
+    unit = C.GRID_SIZE // N  # reference units per voxel
+    drawn = execute(blocks, size=N)
+    missing = target & ~drawn
+    count = missing.flatten(1).sum(1)
+    room = (blocks[:, :, 0, 0] == C.ID_VACANT).any(1)
+    ok = room & (count > 0) & (count <= most) & ~(drawn & ~target).flatten(1).any(1)
+    free = (blocks[:, :, 0, 0] != C.ID_VACANT).sum(1)  # the first vacant block
+    cands, owner = [], []
+    for b in ok.nonzero(as_tuple=True)[0].tolist():
+        lab, n = ndimage.label(missing[b].cpu().numpy())
+        boxes = [(np.array([s.start for s in sl]), np.array([s.stop for s in sl]))
+                 for sl in ndimage.find_objects(lab)[:n]]
+        loops = [((i,), []) for i in range(n)]  # (first box, [(count, offset)])
+        for i, j in combinations(range(n), 2):
+            (lo, hi), (lo2, hi2) = boxes[i], boxes[j]
+            d = lo2 - lo
+            if (hi - lo == hi2 - lo2).all() and (d != 0).sum() == 1:
+                loops.append(((i, j), [(2, d)]))
+        pairs = [x for x in loops if len(x[0]) == 2]
+        for (p, (_, d)), (q, (_, e)) in combinations([(x[0], x[1][0]) for x in pairs], 2):
+            if (d == e).all() and boxes[q[0]][0].tolist() != boxes[p[0]][0].tolist():
+                u = boxes[q[0]][0] - boxes[p[0]][0]
+                if (u != 0).sum() == 1 and (u != d).any():
+                    loops.append(((p[0], p[1], q[0], q[1]), sorted([(2, d), (2, u)], key=lambda t: tuple(t[1]),
+                                                                     reverse=True)))
+        for members, steps in loops:
+            lo = min((boxes[m][0] for m in members), key=tuple)
+            hi = lo + boxes[members[0]][1] - boxes[members[0]][0]
+            for pid in ids:
+                blk = torch.zeros(C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long)
+                for s, (times, off) in enumerate(steps):
+                    blk[s, :5] = torch.tensor([C.ID_TRANSLATE, times, *(off * unit).tolist()])
+                blk[len(steps)] = torch.tensor([pid, *(lo * unit - C.GRID_SIZE // 2).tolist(),
+                                                *((hi - lo) * unit).tolist(), 0])
+                cand = blocks[b].clone()
+                cand[free[b]] = blk.to(dev)
+                cands.append(cand)
+                owner.append(b)
+    if not cands:
+        return blocks.new_zeros(0, *blocks.shape[1:]), torch.zeros(0, dtype=torch.long, device=dev)
+    return torch.stack(cands), torch.tensor(owner, dtype=torch.long, device=dev)
+
+
+@torch.no_grad()
 def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     """Repeat a part the program draws once, where the target has its copies.
 
@@ -1566,45 +1627,61 @@ def nest_shifted_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 @torch.no_grad()
 def merge_touching_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                           drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Write a translation loop whose copies touch or overlap, stepping along one axis,
-    as the one part they draw (a back 19 wide and its copy one voxel on: the back 20
-    wide), where that draws the same: the part's extent along the axis grows by the
-    loop's span, from a face (a corner-anchored extent, a height) or about its centre
-    (a centred one).  Templates step their loops' copies apart.  (B, K, 3, 8) -> same."""
+    """Write a translation loop whose copies touch or overlap, stepping along one axis
+    either way, as the one part they draw (a back 19 wide and its copy one voxel on:
+    the back 20 wide), where that draws the same: the part's extent along the axis
+    grows by the loop's span, from a face (a corner-anchored extent, a height) or about
+    its centre (a centred one).  Either step of a ``[T, T, P]`` block may be the one:
+    the other stays, as ``[T, P, 0]``.  Templates step their loops' copies apart.
+    (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
     blocks = blocks.clone()
     tok = blocks[..., 0]
-    off = blocks[:, :, 0, 2:5]
-    single = (tok[..., 0] == C.ID_TRANSLATE) & (tok[..., 2] == C.ID_VACANT) & _id_mask(tok[..., 1], _BOXES)
-    single &= (off != 0).sum(-1) == 1
-    b, k = single.nonzero(as_tuple=True)
+    loop = tok == C.ID_TRANSLATE
+    single = loop[..., 0] & (tok[..., 2] == C.ID_VACANT) & _id_mask(tok[..., 1], _BOXES)
+    nested = loop[..., 0] & loop[..., 1] & _id_mask(tok[..., 2], _BOXES)
+    # (b, k, s): step s of block k is the loop to merge; the part sits at step 1 or 2
+    sb, sk = single.nonzero(as_tuple=True)
+    nb, nk = nested.nonzero(as_tuple=True)
+    b, k = torch.cat([sb, nb, nb]), torch.cat([sk, nk, nk])
+    s = torch.cat([torch.zeros_like(sb), torch.zeros_like(nb), torch.ones_like(nb)])
+    body = torch.where(tok[b, k, 2] == C.ID_VACANT, 1, 2)
+    off = blocks[b, k, s, 2:5]
+    one_axis = (off != 0).sum(-1) == 1
+    b, k, s, body, off = b[one_axis], k[one_axis], s[one_axis], body[one_axis], off[one_axis]
     if not len(b):
         return blocks
     drawn = execute(blocks, size=size) if drawn is None else drawn
-    axis = (off[b, k] != 0).long().argmax(1)
     n = torch.arange(len(b), device=blocks.device)
-    step = off[b, k].gather(1, axis[:, None])[:, 0]
-    box = _tilted_bounds(blocks[b, k, 1][:, None])[:, 0]  # (n, 6) the part's box, reference units
+    axis = (off != 0).long().argmax(1)
+    step = off.gather(1, axis[:, None])[:, 0]
+    box = _tilted_bounds(blocks[b, k, body][:, None])[:, 0]  # (n, 6) the part's box, reference units
     extent = box[n, 3 + axis] - box[n, axis]
-    touch = (step > 0) & (step <= extent)  # not copies apart that other parts join
-    b, k, axis, step, n = b[touch], k[touch], axis[touch], step[touch], n[:int(touch.sum())]
+    touch = step.abs() <= extent  # not copies apart that other parts join
+    b, k, s, body, axis, step = b[touch], k[touch], s[touch], body[touch], axis[touch], step[touch]
+    n = n[:len(b)]
     if not len(b):
         return blocks
-    span = (blocks[b, k, 0, 1] - 1) * step  # (n - 1) * d
+    span = (blocks[b, k, s, 1] - 1) * step  # (n - 1) * d, signed
+    rest = blocks[b, k, 1 - s]  # a nested block's other step
     cands, owner = [], []
     for centred in (0, 1):
-        part = blocks[b, k, 1].clone()
+        part = blocks[b, k, body].clone()
         if centred:
             part[n, 1 + axis] += span // 2
-            part[n, 4 + axis] += span // 2
+            part[n, 4 + axis] += span.abs() // 2
         else:
-            part[n, 4 + axis] += span
+            part[n, 1 + axis] += span.clamp(max=0)  # copies stepping down start lower
+            part[n, 4 + axis] += span.abs()
         part[:, 1:] = part[:, 1:].clamp(C.ARG_MIN, C.ARG_MAX)
         cand = blocks[b].clone()
         cand[n, k] = 0
-        cand[n, k, 0] = part
+        lone = body == 1
+        cand[n[lone], k[lone], 0] = part[lone]
+        cand[n[~lone], k[~lone], 0] = rest[~lone]
+        cand[n[~lone], k[~lone], 1] = part[~lone]
         keep = (span % 2 == 0) | (centred == 0)
         cands.append(cand[keep])
         owner.append(b[keep])
@@ -1680,6 +1757,23 @@ def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
     order = (one.long() * C.NUM_STEPS + pos).argsort(-1)  # the other rows first, in order
     out = blocks.gather(2, order[..., None].expand_as(blocks)).clone()
     out[pos >= C.NUM_STEPS - one.sum(-1, keepdim=True)] = 0
+    return out
+
+
+def order_nested_steps(blocks: torch.Tensor) -> torch.Tensor:
+    """Write the two translations of each ``[T, T, P]`` block in one order: the
+    greater offset (compared a0, then a1, then a2; then the greater count) first, as
+    every template writes them.  Copy ``i * u + j * v`` for ``i < n_u``, ``j < n_v``
+    is the same set either way round, so the drawing is unchanged.  (B, K, 3, 8) -> same."""
+    ids = blocks[..., 0]
+    nested = (ids[..., 0] == C.ID_TRANSLATE) & (ids[..., 1] == C.ID_TRANSLATE)
+    u, v = blocks[..., 0, :], blocks[..., 1, :]
+    sign = (u[..., 2:5] - v[..., 2:5]).sign()
+    key = (sign[..., 0] * 4 + sign[..., 1] * 2 + sign[..., 2]) * 2 + (u[..., 1] - v[..., 1]).sign()  # lexicographic
+    swap = nested & (key < 0)
+    out = blocks.clone()
+    out[..., 0, :] = torch.where(swap[..., None], v, u)
+    out[..., 1, :] = torch.where(swap[..., None], u, v)
     return out
 
 
@@ -1777,7 +1871,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
-    :func:`unwrap_single_loops`, :func:`start_rotations_first`, and with ``order``,
+    :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
     blocks, the order decides).  ``order=False`` keeps the blocks in the order written
     (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""
@@ -1808,7 +1902,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = square_discs(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
-        b = start_rotations_first(unwrap_single_loops(b), size=size)
+        b = start_rotations_first(order_nested_steps(unwrap_single_loops(b)), size=size)
         if order:
             b = sort_blocks(b)
         blocks[todo] = b

@@ -232,8 +232,7 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import (polish_programs, refine_blocks, refit_backs, refit_lines,
-                                              refit_loops, settle_programs, sidestep_programs)
+        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs, sidestep_programs
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -324,16 +323,18 @@ class ProgramGenerator(nn.Module):
             blocks = self._retry(target, blocks, margin, second, touched, retry=retry,
                                  append=append and bool(polish), refine=refine, polish=polish)
         if polish and refit:  # the tilted backs and segments no edit so far could fix
-            tgt = target[:, 0] > 0.5
-            fit = refit_loops(tgt, refit_lines(tgt, refit_backs(tgt, blocks)))
-            moved = (fit != blocks).flatten(1).any(1).nonzero(as_tuple=True)[0]
-            if len(moved):
-                blocks[moved] = polish_programs(tgt[moved], fit[moved], rounds=polish)
+            blocks = fitted = _refit(target[:, 0] > 0.5, blocks, polish=polish)
         if polish and sidestep:  # fixes that have to pass a plateau first
             blocks = sidestep_programs(target[:, 0] > 0.5, blocks, width=sidestep,
                                        rounds=min(polish, C.SIDESTEP_ROUNDS))
         if polish and append and refit:  # a part missed, now that the rest is right
             blocks = self._append_again(target, blocks, refine=refine, polish=polish)
+            # and the refits again where the steps since changed a shape still not drawn
+            # (a loop whose part the sidestep or the append placed right only now)
+            blocks = _refit(target[:, 0] > 0.5, blocks, polish=polish,
+                            rows=(blocks != fitted).flatten(1).any(1).nonzero(as_tuple=True)[0])
+        if polish and refit:  # small parts nothing so far drew
+            blocks = _add_missed(target[:, 0] > 0.5, blocks, polish=polish)
         if settle:
             blocks = settle_programs(blocks, size=N)
         if retry and polish and C.PRIOR_RECHECK:
@@ -470,6 +471,56 @@ class ProgramGenerator(nn.Module):
             blocks[won] = alt[first[won]]
             odd = odd[(first[odd] == len(alt))]
         return blocks
+
+
+def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
+    """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops), each
+    program they move polished again; only the shapes ``rows`` when given.
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.refine import (polish_programs, refit_backs, refit_lines, refit_loops,
+                                          unwrap_single_loops)
+
+    blocks = blocks.clone()
+    if rows is not None:
+        if len(rows):
+            blocks[rows] = _refit(target[rows], blocks[rows], polish=polish)
+        return blocks
+    plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
+    fit = refit_loops(target, refit_lines(target, refit_backs(target, plain)))
+    moved = (fit != plain).flatten(1).any(1).nonzero(as_tuple=True)[0]
+    if len(moved):
+        blocks[moved] = polish_programs(target[moved], fit[moved], rounds=polish)
+    return blocks
+
+
+def _add_missed(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> torch.Tensor:
+    """The missed-part step of :meth:`ProgramGenerator.infer`: for shapes drawn at least
+    ``C.MISSED_MIN_IOU`` well, the best of :func:`~img2prog.executor.refine.missed_parts`
+    (of exact ones, one a template would write first), polished, where it raises the
+    IoU.  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.refine import first_best, missed_parts, polish_programs
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import iou_batch
+
+    N = target.shape[-1]
+    cur = iou_batch(target, execute(blocks, size=N))
+    rows = ((cur < 1) & (cur >= C.MISSED_MIN_IOU)).nonzero(as_tuple=True)[0]
+    if not len(rows):
+        return blocks
+    cand, own = missed_parts(target[rows], blocks[rows])
+    if not len(cand):
+        return blocks
+    shape = rows[own]
+    sc = iou_batch(target[shape], execute(cand, size=N))
+    exact = sc >= 1
+    if C.PRIOR_RECHECK and bool(exact.any()):
+        sc[exact] += C.PRIOR_BONUS * (exact_share(cand[exact], target[shape[exact]], drawn_exact=exact[exact]) > 0)
+    first = first_best(sc, shape, cur)
+    won = (first < len(sc)).nonzero(as_tuple=True)[0]
+    blocks = blocks.clone()
+    if len(won):
+        blocks[won] = polish_programs(target[won], cand[first[won]], rounds=polish)
+    return blocks
 
 
 _PART_IDS = tuple(i for i in range(C.ID_LEG_CUBOID, C.ID_TRANSLATE) if i != C.ID_LINE)

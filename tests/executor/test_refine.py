@@ -8,7 +8,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
-                                      trim_hidden_copies, unwrap_single_loops)
+                                      trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -660,6 +660,69 @@ def test_touching_copies_are_one_part():
     assert torch.equal(execute(got), execute(b))
     assert torch.equal(got, want), got[:, 1, 0]
     assert torch.equal(settle_programs(b)[:3], settle_programs(want)[:3])
+
+
+def test_touching_copies_stepping_down_or_nested():
+    b = torch.zeros(3, 10, 3, 8, dtype=torch.long)
+    b[:, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0])
+    board = torch.tensor([C.ID_SIDEBOARD, -2, -1, -8, 3, 8, 1, 0])
+    down, apart = torch.tensor([C.ID_TRANSLATE, 2, -1, 0, 0, 0, 0, 0]), torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 15, 0, 0, 0])
+    b[0, 1, :2] = torch.stack([down, board])  # the copy one voxel lower
+    b[1, 1] = torch.stack([apart, down, board])  # two side boards, each written as two
+    b[2, 1] = torch.stack([down, apart, board])
+    tall = board.clone()
+    tall[1], tall[4] = -3, 4
+    want = b.clone()
+    want[:, 1] = 0
+    want[0, 1, 0] = tall
+    want[1:, 1, :2] = torch.stack([apart, tall])
+    got = merge_touching_copies(b)
+    assert torch.equal(execute(got), execute(b))
+    assert torch.equal(got, want), got[:, 1]
+
+
+def test_missed_parts_proposes_the_boxes_not_drawn():
+    b = torch.zeros(3, 10, 3, 8, dtype=torch.long)
+    b[:, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -4, 0, 0, 2, 10, 0, 0])
+    truth = b.clone()
+    truth[:, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 9, 0, 0, 0],
+                                    [C.ID_CHAIR_BEAM, -8, -6, -5, 1, 1, 1, 0]])  # two single voxels
+    truth[2, 2, 0] = torch.tensor([C.ID_HORIZONTAL_BAR, 6, 3, 3, 1, 1, 2, 0])
+    target = execute(truth)
+    b[1, 0, 0, 4] = 3  # draws a layer more than the target: no proposal
+    cand, owner = missed_parts(target, b)
+    assert set(owner.tolist()) == {0, 2}
+    drawn = execute(cand)
+    exact = (drawn == target[owner]).flatten(1).all(1)
+    # the pair, as each part of C.MISSED_PART_IDS (boxes all); shape 2 misses a third box
+    assert not exact[owner == 2].any() and int(exact.sum()) == len(C.MISSED_PART_IDS)
+    assert {int(x) for x in cand[exact][:, 1, 1, 0]} == set(C.MISSED_PART_IDS)
+    assert torch.equal(cand[exact][0, 1], truth[0, 1])
+    assert not (drawn & ~target[owner]).any()  # each adds only voxels the target has
+    full = truth[:1].clone()
+    full[0, 2:, 0, 0] = C.ID_LEG_CUBOID  # of no size: no room for a block, nothing drawn
+    assert len(missed_parts(target[2:], full)[0]) == 0
+
+
+def test_nested_translations_in_one_order():
+    legs = torch.zeros(4, 10, 3, 8, dtype=torch.long)
+    leg = torch.tensor([C.ID_LEG_CUBOID, -12, -8, -7, 8, 1, 1, 0])
+    a1, a2 = torch.tensor([C.ID_TRANSLATE, 2, 0, 15, 0, 0, 0, 0]), torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 13, 0, 0, 0])
+    legs[:, 0, 2] = leg
+    legs[0, 0, 0], legs[0, 0, 1] = a1, a2  # as templates write it
+    legs[1, 0, 0], legs[1, 0, 1] = a2, a1
+    legs[2:, 0, 0], legs[2:, 0, 1] = a2, a2.clone()
+    legs[3, 0, 0, 1] = 3  # equal offsets: the greater count first
+    got = order_nested_steps(legs)
+    assert torch.equal(execute(got), execute(legs))
+    assert torch.equal(got[0], legs[0]) and torch.equal(got[1], legs[0]) and torch.equal(got[2], legs[2])
+    assert got[3, 0, 0, 1] == 3 and got[3, 0, 1, 1] == 2
+    assert torch.equal(settle_programs(legs[1:2]), settle_programs(legs[:1]))
+    # a plain loop and a rotation are left as they are
+    one = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    one[0, 0, :2] = torch.stack([a2, leg])
+    one[1] = star(4, (0, 8))[0]
+    assert torch.equal(order_nested_steps(one), one)
 
 
 def test_rotations_start_at_their_least_angle():
