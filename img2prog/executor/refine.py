@@ -1513,6 +1513,54 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def stand_legs_on_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                       drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a leg that reaches down through the end of a bar as the leg standing on
+    the bar, the bar running under it: where a leg and a bar start at one height, the
+    leg the taller, and the bar starts along a1 or a2 where the leg ends (or ends where
+    it starts), the leg's bottom rises by the bar's thickness and the bar takes in the
+    leg's width at that end (or at both ends, for a bar between two copies of a leg
+    loop); kept when the drawing is the same.  Templates stand their legs on the bars
+    (a table's legs on a bottom frame), so no label changes by it.
+    (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    tok, h, t = rows[..., 0], rows[..., 1], rows[..., 4]
+    pair = ((tok == C.ID_LEG_CUBOID)[:, :, None] & (tok == C.ID_HORIZONTAL_BAR)[:, None, :]
+            & (h[:, :, None] == h[:, None, :]) & (t[:, :, None] > t[:, None, :]))  # (B, leg, bar)
+    cands, owner = [], []
+    for axis in (1, 2):  # a1, a2: start column 1 + axis, extent column 4 + axis
+        sl, rl = rows[..., 1 + axis], rows[..., 4 + axis]
+        starts = pair & (sl[:, None, :] == (sl + rl)[:, :, None])  # the bar starts where the leg ends
+        ends = pair & ((sl + rl)[:, None, :] == sl[:, :, None])  # the bar ends where the leg starts
+        for hit, grow in ((starts, (1, 0)), (starts, (1, 1)), (ends, (0, 1))):  # (at the start, at the end)
+            b, i, j = hit.nonzero(as_tuple=True)
+            if not len(b):
+                continue
+            n = torch.arange(len(b), device=dev)
+            c = rows[b].clone()
+            w = rows[b, i, 4 + axis]
+            c[n, i, 1] += rows[b, j, 4]
+            c[n, i, 4] -= rows[b, j, 4]
+            c[n, j, 1 + axis] -= grow[0] * w
+            c[n, j, 4 + axis] += (grow[0] + grow[1]) * w
+            cands.append(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH))
+            owner.append(b)
+    if not cands:
+        return blocks
+    cand, own = torch.cat(cands), torch.cat(owner)
+    cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    won, pick = _first_same(cand, own, drawn[own], B, size=size)
+    blocks[won] = cand[pick]
+    return blocks
+
+
+@torch.no_grad()
 def grid_rear_posts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                     drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write rear legs that run up as back posts, beside a back as wide as the gap
@@ -1869,7 +1917,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
-    :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
+    :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
+    :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
@@ -1898,6 +1947,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_touching_copies(b, size=size, drawn=d)
         b = nest_shifted_copies(b, size=size, drawn=d)
         b = give_corners_to_a2_bars(b, size=size, drawn=d)
+        b = stand_legs_on_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)

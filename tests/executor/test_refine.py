@@ -8,7 +8,8 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
-                                      trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts)
+                                      trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
+                                      stand_legs_on_bars)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -702,6 +703,27 @@ def test_missed_parts_proposes_the_boxes_not_drawn():
     full = truth[:1].clone()
     full[0, 2:, 0, 0] = C.ID_LEG_CUBOID  # of no size: no room for a block, nothing drawn
     assert len(missed_parts(target[2:], full)[0]) == 0
+
+
+def test_legs_stand_on_the_bars_they_reach_through():
+    # a chair's legs on a bar pair (held-out shape 2199 of the second stream), and a
+    # table's bottom frame between two copies of a leg loop (shape 1721 of the third)
+    on = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    on[0, 0, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 6, 0, 0, 0], [C.ID_LEG_CUBOID, -11, -7, -4, 8, 1, 2, 0]])
+    on[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 6, 0, 0, 0], [C.ID_HORIZONTAL_BAR, -12, -7, -4, 1, 9, 2, 0]])
+    on[1, 0] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 4, 0, 0, 0, 0], [C.ID_TRANSLATE, 2, 0, 0, 23, 0, 0, 0],
+                             [C.ID_LEG_CUBOID, -5, -3, -12, 11, 2, 1, 0]])
+    on[1, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 4, 0, 0, 0, 0], [C.ID_HORIZONTAL_BAR, -7, -3, -12, 2, 2, 24, 0]])
+    through = on.clone()
+    through[0, 0, 1] = torch.tensor([C.ID_LEG_CUBOID, -12, -7, -4, 9, 1, 2, 0])
+    through[0, 1, 1] = torch.tensor([C.ID_HORIZONTAL_BAR, -12, -6, -4, 1, 8, 2, 0])
+    through[1, 0, 2] = torch.tensor([C.ID_LEG_CUBOID, -7, -3, -12, 13, 2, 1, 0])
+    through[1, 1, 1] = torch.tensor([C.ID_HORIZONTAL_BAR, -7, -3, -11, 2, 2, 22, 0])
+    assert torch.equal(execute(through), execute(on))
+    got = stand_legs_on_bars(through)
+    assert torch.equal(got, on), got
+    assert torch.equal(stand_legs_on_bars(on), on)  # standing already: as it is
+    assert torch.equal(settle_programs(through), settle_programs(on))
 
 
 def test_nested_translations_in_one_order():
