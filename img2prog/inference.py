@@ -80,10 +80,12 @@ def infer_batches(model, batches, *, workers: int = 1, **search):
 
 def pool_size(workers: int, batches: int) -> int:
     """``workers`` processes for ``batches`` batches; 0: one per usable core, at most
-    one per batch."""
+    one per batch, where there are ``C.POOL_MIN_BATCHES`` batches or more (else 1)."""
     from img2prog.core.memory import usable_cores
 
-    return max(1, min(usable_cores(), batches)) if workers == 0 else workers
+    if workers:
+        return workers
+    return max(1, min(usable_cores(), batches)) if batches >= C.POOL_MIN_BATCHES else 1
 
 
 _WORKER: dict = {}

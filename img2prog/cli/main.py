@@ -326,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--weights", help="generator checkpoint (default: the shipped weights)")
     i.add_argument("--batch-size", type=int, default=64)
     i.add_argument("--workers", type=int, default=0,
-                   help="CPU processes, each inferring whole batches (default 0: one per usable core)")
+                   help="CPU processes, each inferring whole batches (default 0: one per usable core "
+                        "from 4 batches on)")
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
@@ -348,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-settle", action="store_true", help="generator: " + SETTLE_HELP)
     ev.add_argument("--threads", type=int)
     ev.add_argument("--workers", type=int, default=0,
-                    help="generator: CPU processes, each inferring whole batches (default 0: one per usable core)")
+                    help="generator: CPU processes, each inferring whole batches (default 0: one per "
+                         "usable core from 4 batches on)")
     ev.add_argument("--device")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(run=cmd_evaluate)
@@ -387,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")
     b.add_argument("--size", type=int, help="grid side (executor 32) or image side (render 128)")
     b.add_argument("--views", type=int, default=5, help="render: views per program")
-    b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core)")
+    b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core from 4 batches on)")
     b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--device")

@@ -92,6 +92,10 @@ LOOP_REFIT: tuple[int, int] = (5, 26)
 the copies spanning up to 26 voxels along one axis (318 wraps per part)."""
 LOOP_REFIT_MIN_IOU: float = 0.9
 """Parts are wrapped in loops only in shapes drawn at least this well (a copy missed)."""
+POOL_MIN_BATCHES: int = 4
+"""``--workers 0`` spreads inference over worker processes only from this many batches
+on: starting the workers costs about 1.5 s, two batches of 64 template shapes' work
+(:func:`img2prog.inference.pool_size`)."""
 MISSED_MAX_VOXELS: int = 64
 MISSED_MIN_IOU: float = 0.98
 """Inference adds a block for parts the program misses (:func:`img2prog.executor.refine.missed_parts`,
