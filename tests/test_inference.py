@@ -194,9 +194,11 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
 
 
 @pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
-def test_shipped_generator_adds_missed_beams(monkeypatch):
+@pytest.mark.parametrize("index,seed", [(2135, 3_000_003), (662, 4_000_003)])
+def test_shipped_generator_adds_missed_beams(monkeypatch, index, seed):
     # held-out shape 2135 of the third stream: a chair whose two one-voxel chair beams the
-    # network leaves out; the missed-part step adds them as a pair
+    # network leaves out; the missed-part step adds them as a pair.  662 of the fourth: a
+    # pair of bars, missed by a program that fills every block until it is settled
     import torch
 
     from img2prog.core import constants as C
@@ -204,8 +206,13 @@ def test_shipped_generator_adds_missed_beams(monkeypatch):
     from img2prog.inference import load_generator
     from img2prog.testing import held_out_shape
 
+    from img2prog.models.generator import ProgramGenerator
+
     model = load_generator()
-    truth, target = held_out_shape(2135, seed=3_000_003)
+    truth, target = held_out_shape(index, seed=seed)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+    # the first missed-part step alone (the second pass over settled programs is another way)
+    monkeypatch.setattr(ProgramGenerator, "_settled_again", lambda self, target, blocks, **kw: blocks)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(C, "MISSED_MIN_IOU", 1.1)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
@@ -234,3 +241,28 @@ def test_shipped_generator_evaluation_reports_both_orders():
     for key in ("exact", "exact_in_order", "voxel_exact", "token_accuracy", "iou", "labels_settled"):
         assert 0.0 <= res["all"][key] <= 1.0, key
     assert res["all"]["exact"] >= 0.9 and res["all"]["voxel_exact"] >= res["all"]["exact"]
+
+
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_searches_settled_programs_again(monkeypatch):
+    # held-out shape 4953 of the third stream: a seat one layer too thick over a support
+    # one layer too short, which one edit fixes only once settling has written each as one
+    # part; 1326 of the fourth: beams whose loop steps along two axes, straightened when settled
+    import torch
+
+    from img2prog.executor.refine import settle_programs
+    from img2prog.inference import load_generator
+    from img2prog.models.generator import ProgramGenerator
+    from img2prog.testing import held_out_shape
+
+    model = load_generator()
+    shapes = [held_out_shape(4953, seed=3_000_003), held_out_shape(1326, seed=4_000_003)]
+    truth = torch.cat([t for t, _ in shapes])
+    target = torch.cat([x for _, x in shapes])
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert torch.equal(got, truth)
+    # in the order decoded, then sorted: the same programs (what `evaluate generator` scores)
+    unordered = model.infer(target, refine=6, polish=8, retry=4, order=False)["blocks"]
+    assert torch.equal(settle_programs(unordered), got)
+    monkeypatch.setattr(ProgramGenerator, "_settled_again", lambda self, target, blocks, **kw: blocks)
+    assert not torch.equal(model.infer(target[:1], refine=6, polish=8, retry=4)["blocks"], truth[:1])

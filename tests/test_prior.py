@@ -112,13 +112,13 @@ _SHIPPED = __import__("img2prog.inference", fromlist=["x"]).shipped_weights("gen
 
 
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
-@pytest.mark.parametrize("index", [1157, 4097])
+@pytest.mark.parametrize("index", [1157])
 def test_shipped_generator_prefers_programs_templates_write(monkeypatch, index):
     # held-out shape 1157: a square base under a round support; the first decoding draws it
     # exactly as a taller support with bars at the base's corners, which no template writes
-    # (the network's unrefined decoding writes the label).  4097: a seat's side panels
-    # drawn as a panel and two loops of bars; the label comes from dropping a block and
-    # polishing
+    # (the network's unrefined decoding writes the label).  (4097, a seat's side panels
+    # drawn as a panel and two loops of bars, was here too: settling now straightens a
+    # loop that steps along two axes and the label comes without the prior)
     import torch
 
     from img2prog.executor import execute
@@ -129,6 +129,54 @@ def test_shipped_generator_prefers_programs_templates_write(monkeypatch, index):
     truth, target = held_out_shape(index)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert torch.equal(got, truth)
+    monkeypatch.setattr(C, "PRIOR_RECHECK", False)
+    other = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert not torch.equal(other, truth) and torch.equal(execute(other), execute(truth))
+    assert not load_prior().plausible(other)[0]
+
+
+def test_box_swaps_keep_the_box():
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.models.generator import _box_swaps
+
+    b = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    b[:, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, 5, 0, 0, 1, 6, 12, 0])
+    b[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 19, 0, 0, 0], [C.ID_SIDEBOARD, -6, -1, -11, 11, 5, 3, 0]])
+    b[1, 1, 0] = torch.tensor([C.ID_LOCKER, -6, -5, -11, 11, 9, 3, 0])  # an odd span: no centred form
+    alt, owner = _box_swaps(b)
+    assert torch.equal(execute(alt), execute(b)[owner])  # every rewrite draws its box
+    locker = torch.tensor([C.ID_LOCKER, -6, -6, -11, 11, 10, 3, 0])
+    assert (alt[owner == 0][:, 1, 1] == locker).all(1).any()
+    assert not (alt[owner == 1][:, 1, 0, 0] == C.ID_SIDEBOARD).any()
+    assert (alt[owner == 1][:, 1, 0, 0] == C.ID_LEG_CUBOID).any()
+    assert not (alt[..., 0] == b[owner][..., 0]).all((1, 2)).any()  # each changes one ID
+    # a back untilted is a box; a tilted one is not
+    panel = torch.zeros(2, 10, 3, 8, dtype=torch.long)
+    panel[0, 0, 0] = torch.tensor([C.ID_SIDEBOARD, 0, 9, -10, 13, 1, 20, 0])
+    panel[1, 0, 0] = torch.tensor([C.ID_BACK, 0, 8, -10, 13, 2, 20, 3])
+    alt, owner = _box_swaps(panel)
+    assert torch.equal(owner, torch.zeros_like(owner))
+    assert (alt[:, 0, 0] == torch.tensor([C.ID_BACK, 0, 8, -10, 13, 2, 20, 0])).all(1).any()
+
+
+@pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
+@pytest.mark.parametrize("index,seed", [(432, 4_000_003), (2024, 2_000_003), (3019, 2_000_003)])
+def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed):
+    # held-out shape 432 of the fourth stream: a table's lockers, drawn exactly as side
+    # boards of the same boxes, which no template writes; 2024 of the second: a back
+    # written as a side board and its back support as a chair beam (two parts at once);
+    # 3019: a tilted back written as three (a block dropped, the back refitted)
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+    from img2prog.testing import held_out_shape
+
+    model = load_generator()
+    truth, target = held_out_shape(index, seed=seed)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(C, "PRIOR_RECHECK", False)
     other = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert not torch.equal(other, truth) and torch.equal(execute(other), execute(truth))

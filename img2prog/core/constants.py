@@ -282,6 +282,12 @@ RENDER_FORMAT_VERSION: int = 1
 # ---------------------------------------------------------------------------
 # Image stage (img2prog.models.sketch, img2prog.reconstruct).
 # ---------------------------------------------------------------------------
+CHANNELS_LAST_MIN_WIDTH: int = 8
+"""The image networks run channels_last only from this encoder width on.  On some CPUs
+(an AMD EPYC with torch 2.13's oneDNN) the backward pass of a channels_last 1x1
+stride-2 convolution of 2 or 4 input channels corrupts the heap and aborts the
+process (measured: 2 -> 4 and 4 -> 8 channels crash, 8 -> 16 and wider do not); only
+tiny test networks are that narrow."""
 IMAGE_SIZE: int = 128
 """Side of the image stage's input picture (pixels)."""
 

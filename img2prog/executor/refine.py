@@ -1740,6 +1740,54 @@ def merge_touching_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def straighten_steps(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+                     drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a translation loop stepping along two or three axes at once, where one of
+    its components only moves ends that other parts hide, as the loop without that
+    component: the part's extent along that axis is then the first copy's, the last
+    one's, their overlap or their union (position and extent as the part's ID writes
+    them: from a face or about its centre), whichever draws the same (a bar between
+    legs, written one voxel longer at each end, the copies stepping along it by one).
+    Templates step along one axis.  Either step of a ``[T, T, P]`` block may be the
+    one.  (B, K, 3, 8) -> same."""
+    # (position, extent) changes in half spans: the first copy, the last, their overlap
+    # and their union, from a face stepping up or down, and about a centre
+    moves = ((0, 0), (2, 0), (2, -2), (0, 2), (0, -2), (2, 2), (1, -1), (1, 1))
+    used = torch.tensor(C.ARG_COUNTS, device=blocks.device)
+
+    def propose(sub: torch.Tensor):
+        tok = sub[..., 0]
+        loop = tok[..., :2] == C.ID_TRANSLATE  # (M, K, 2): which steps are loops
+        s, k, r = (loop & ((sub[..., :2, 2:5] != 0).sum(-1) >= 2)).nonzero(as_tuple=True)
+        if not len(s):
+            return None
+        body = torch.where(tok[s, k, r + 1] == C.ID_TRANSLATE, r + 2, r + 1).clamp(max=C.NUM_STEPS - 1)
+        pid = tok[s, k, body]
+        ok = _id_mask(pid, _BOXES)
+        s, k, r, body, pid = s[ok], k[ok], r[ok], body[ok], pid[ok]
+        cands, owner = [], []
+        for axis in range(3):
+            span = (sub[s, k, r, 1] - 1) * sub[s, k, r, 2 + axis]  # the last copy's offset, signed
+            sized = used[pid] >= 4 + axis  # the part has an extent slot of its own on this axis
+            for dp, de in moves:
+                keep = (span != 0) & ((span % 2 == 0) | (dp % 2 == 0))
+                if de:
+                    keep &= sized
+                n = keep.nonzero(as_tuple=True)[0]
+                c = sub[s[n]].clone()
+                i = torch.arange(len(n), device=sub.device)
+                c[i, k[n], r[n], 2 + axis] = 0
+                c[i, k[n], body[n], 1 + axis] += dp * span[n] // 2
+                c[i, k[n], body[n], 4 + axis] += de * span[n].abs() // 2
+                c[..., 1:] = c[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
+                cands.append(c)
+                owner.append(s[n])
+        return torch.cat(cands), torch.cat(owner)
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
+
+
+@torch.no_grad()
 def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                              drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a horizontal bar :data:`C.THICK_BAR` or more voxels thick as the sideboard of
@@ -1822,6 +1870,43 @@ def order_nested_steps(blocks: torch.Tensor) -> torch.Tensor:
     out = blocks.clone()
     out[..., 0, :] = torch.where(swap[..., None], v, u)
     out[..., 1, :] = torch.where(swap[..., None], u, v)
+    return out
+
+
+_STACKS = ((C.ID_BASE_SQUARE, C.ID_SUPPORT_CUBOID, C.ID_TOP_SQUARE),
+           (C.ID_BASE_CIRCLE, C.ID_SUPPORT_CYLINDER, C.ID_TOP_CIRCLE))
+"""Statement IDs that draw alike, from the lowest part of a stack to the highest."""
+
+
+def stack_ids_upward(blocks: torch.Tensor) -> torch.Tensor:
+    """Give the plain parts of each family that draw alike (``_STACKS``: square base,
+    support and seat; round ones) their IDs by height: a base below a support below a
+    seat, as every template stacks them (a seat written as the support under a
+    support written as the seat draws the same).  Parts at one height keep theirs.
+    (B, K, 3, 8) -> same."""
+    out = blocks.clone()
+    tok = blocks[..., 0]
+    plain = (tok[..., 1] == C.ID_VACANT)
+    h = blocks[..., 0, 1]
+    big = 1 << 20
+    for ids in _STACKS:
+        rank = torch.full((C.VOCAB_SIZE,), -1, dtype=torch.long, device=blocks.device)
+        rank[list(ids)] = torch.arange(len(ids), device=blocks.device)
+        r = rank[tok[..., 0].clamp(0, C.VOCAB_SIZE - 1)]
+        member = plain & (r >= 0)
+        some = member.sum(1) >= 2
+        if not bool(some.any()):
+            continue
+        m, rr, hh = member[some], r[some], h[some]
+        by_height = torch.where(m, hh * len(ids) + rr, big).argsort(dim=1, stable=True)  # members, low to high
+        ranks = torch.where(m, rr, big).sort(1).values  # their IDs' ranks, low to high
+        new = rr.clone()
+        new.scatter_(1, by_height, ranks)
+        new = torch.where(m, new, rr)
+        table = torch.tensor(ids, device=blocks.device)
+        sub = out[some]
+        sub[..., 0, 0] = torch.where(m, table[new.clamp(0, len(ids) - 1)], sub[..., 0, 0])
+        out[some] = sub
     return out
 
 
@@ -1912,7 +1997,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     """Write programs one way without changing their drawings: the canonical form that
     template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
     inference ends with, so that programs drawing the same voxels compare equal where
-    no input could tell them apart.  :func:`drop_hidden_blocks`,
+    no input could tell them apart.  :func:`drop_hidden_blocks`, :func:`straighten_steps`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
     :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
@@ -1920,7 +2005,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
-    :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`start_rotations_first`, and with ``order``,
+    :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
+    :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
     blocks, the order decides).  ``order=False`` keeps the blocks in the order written
     (what ``evaluate generator`` reports as ``exact_in_order``).  (B, K, 3, 8) -> same."""
@@ -1934,6 +2020,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     for _ in range(C.SETTLE_PASSES):
         before = blocks[todo]
         b, d = drop_hidden_blocks(before, size=size), drawn[todo]
+        b = straighten_steps(b, size=size, drawn=d)
         b = lower_hidden_tops(b, size=size, drawn=d)
         b = raise_hidden_bottoms(b, size=size, drawn=d)
         # after bottoms rise: panels starting inside a seat stand on it, and a seat's
@@ -1952,7 +2039,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = square_discs(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
-        b = start_rotations_first(order_nested_steps(unwrap_single_loops(b)), size=size)
+        b = start_rotations_first(stack_ids_upward(order_nested_steps(unwrap_single_loops(b))), size=size)
         if order:
             b = sort_blocks(b)
         blocks[todo] = b

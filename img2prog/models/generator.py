@@ -163,7 +163,7 @@ class ProgramGenerator(nn.Module):
     # -- inference
     @torch.no_grad()
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
-              polish: int = 0, retry: int = 0, settle: bool = True, refit: bool = True,
+              polish: int = 0, retry: int = 0, settle: bool = True, order: bool = True, refit: bool = True,
               sidestep: int = C.SIDESTEP_WIDTH, append: bool = True, force: torch.Tensor | None = None,
               extend: torch.Tensor | None = None, refine_rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Greedy decoding with the symbolic executor drawing the canvas.
@@ -199,7 +199,11 @@ class ProgramGenerator(nn.Module):
                 would write (:mod:`img2prog.data.prior`) is rewritten (a part's ID
                 changed, a part cut in two, a block dropped; ``C.PRIOR_RECHECK``); of
                 the exact programs templates would write, the most common replaces
-                it.
+                it.  With ``polish`` and ``refit``, settled programs still not
+                drawing their input are searched once more (:meth:`_settled_again`).
+            order: with ``settle``, the blocks sorted as labels are; ``False``:
+                settled in the order decoded (``evaluate generator`` scores both:
+                sorted, ``settle_programs`` of these gives what ``order=True`` does).
             refit: with ``polish``, the tilted backs and the segments of shapes
                 still not drawn exactly are refitted, parts drawn once are tried
                 in translation loops (:func:`img2prog.executor.refine.refit_backs`,
@@ -232,7 +236,7 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs, sidestep_programs
+        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -322,27 +326,67 @@ class ProgramGenerator(nn.Module):
         if retry or (append and polish):
             blocks = self._retry(target, blocks, margin, second, touched, retry=retry,
                                  append=append and bool(polish), refine=refine, polish=polish)
-        if polish and refit:  # the tilted backs and segments no edit so far could fix
-            blocks = fitted = _refit(target[:, 0] > 0.5, blocks, polish=polish)
-        if polish and sidestep:  # fixes that have to pass a plateau first
-            blocks = sidestep_programs(target[:, 0] > 0.5, blocks, width=sidestep,
-                                       rounds=min(polish, C.SIDESTEP_ROUNDS))
-        if polish and append and refit:  # a part missed, now that the rest is right
-            blocks = self._append_again(target, blocks, refine=refine, polish=polish)
-            # and the refits again where the steps since changed a shape still not drawn
-            # (a loop whose part the sidestep or the append placed right only now)
-            blocks = _refit(target[:, 0] > 0.5, blocks, polish=polish,
-                            rows=(blocks != fitted).flatten(1).any(1).nonzero(as_tuple=True)[0])
-        if polish and refit:  # small parts nothing so far drew
-            blocks = _add_missed(target[:, 0] > 0.5, blocks, polish=polish)
+        if polish:
+            blocks = self._finish(target, blocks, refine=refine, polish=polish, refit=refit, sidestep=sidestep,
+                                  append=append)
         if settle:
-            blocks = settle_programs(blocks, size=N)
+            blocks = settle_programs(blocks, size=N, order=order)
+            if polish and refit:  # edits the settled form offers (parts written twice over hide them)
+                blocks = self._settled_again(target, blocks, refine=refine, polish=polish, sidestep=sidestep,
+                                             append=append, order=order)
         if retry and polish and C.PRIOR_RECHECK:
-            blocks = self._reconsider(target, blocks, polish=polish, settled=settle)
+            blocks = self._reconsider(target, blocks, polish=polish, settled=settle, order=order)
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
         return out
+
+    def _finish(self, target, blocks, *, refine: int, polish: int, refit: bool, sidestep: int,
+                append: bool) -> torch.Tensor:
+        """The steps of :meth:`infer` after the retries, for shapes not drawn exactly:
+        refits, the sidestep, the second append and the refits again, missed parts.
+        (B, 1, N, N, N), (B, K, 3, 8) -> (B, K, 3, 8)."""
+        from img2prog.executor.refine import sidestep_programs
+
+        tgt = target[:, 0] > 0.5
+        if refit:  # the tilted backs and segments no edit so far could fix
+            blocks = fitted = _refit(tgt, blocks, polish=polish)
+        if sidestep:  # fixes that have to pass a plateau first
+            blocks = sidestep_programs(tgt, blocks, width=sidestep, rounds=min(polish, C.SIDESTEP_ROUNDS))
+        if append and refit:  # a part missed, now that the rest is right
+            blocks = self._append_again(target, blocks, refine=refine, polish=polish)
+            # and the refits again where the steps since changed a shape still not drawn
+            # (a loop whose part the sidestep or the append placed right only now)
+            blocks = _refit(tgt, blocks, polish=polish, rows=(blocks != fitted).flatten(1).any(1).nonzero(as_tuple=True)[0])
+        if refit:  # small parts nothing so far drew
+            blocks = _add_missed(tgt, blocks, polish=polish)
+        return blocks
+
+    def _settled_again(self, target, blocks, *, refine: int, polish: int, sidestep: int,
+                       append: bool, order: bool = True) -> torch.Tensor:
+        """The second pass of :meth:`infer`: settled programs (B, K, 3, 8) still not
+        drawing their target are polished again and go through :meth:`_finish` once
+        more, settled, and kept where that raises the IoU.  Settling writes parts the
+        search drew twice over, or as overlapping pieces, as one, and only then does a
+        single edit reach some fixes (a seat one layer too thick over a support one
+        layer too short, drawn as two pieces of seat).  (B, K, 3, 8) -> same."""
+        from img2prog.executor.refine import polish_programs, settle_programs
+        from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
+
+        tgt = target[:, 0] > 0.5
+        N = tgt.shape[-1]
+        cur = iou_batch(tgt, execute(blocks, size=N))
+        rows = (cur < 1).nonzero(as_tuple=True)[0]
+        if not len(rows):
+            return blocks
+        alt = polish_programs(tgt[rows], blocks[rows], rounds=polish)
+        alt = settle_programs(self._finish(target[rows], alt, refine=refine, polish=polish, refit=True,
+                                           sidestep=sidestep, append=append), size=N, order=order)
+        better = iou_batch(tgt[rows], execute(alt, size=N)) > cur[rows]
+        blocks = blocks.clone()
+        blocks[rows[better]] = alt[better]
+        return blocks
 
     def _retry(self, target, blocks, margin, second, touched, *, retry: int, append: bool, refine: int,
                polish: int) -> torch.Tensor:
@@ -423,20 +467,21 @@ class ProgramGenerator(nn.Module):
         blocks[won] = alt[first[won]]
         return blocks
 
-    def _reconsider(self, target, blocks, *, polish: int, settled: bool) -> torch.Tensor:
+    def _reconsider(self, target, blocks, *, polish: int, settled: bool, order: bool = True) -> torch.Tensor:
         """The prior check of :meth:`infer`: programs (B, K, 3, 8) drawing their target
         exactly whose canonical form (``blocks`` itself when ``settled``) is
         implausible under the template prior are rewritten, in stages, the second
-        only for the shapes the first found nothing for: (1) each part's statement
-        ID changed, its arguments kept, and each part with a height cut in two at
-        every layer, one half with any ID; (2) each block dropped, the rest
-        polished.  Of a stage's exact programs with a plausible canonical form, the
+        only for the shapes the earlier ones found nothing for: (1) each part's
+        statement ID changed, its arguments kept or rewritten to draw the same box
+        (``_box_swaps``), and each part with a height cut in two at every layer, one
+        half with any ID; (2) two parts' IDs changed so; (3) each block dropped, the
+        tilted backs refitted (a back written as pieces) and the rest polished.  Of a stage's exact programs with a plausible canonical form, the
         one whose multiset of block kinds templates write most often (the first of
         those) replaces the shape's (settled when ``settled``).  Rewrites, not new
         decodings: those cost a network pass per block, for nothing more (measured on
         the held-out shapes the check fixes).  (B, K, 3, 8) -> same."""
         from img2prog.data.prior import load_prior
-        from img2prog.executor.refine import _drops, first_best, polish_programs, settle_programs
+        from img2prog.executor.refine import _drops, first_best, polish_programs, refit_backs, settle_programs
         from img2prog.executor.symbolic import execute
 
         tgt = target[:, 0] > 0.5
@@ -446,22 +491,35 @@ class ProgramGenerator(nn.Module):
         odd = odd.nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
 
-        def rewrites(odd):  # a locker written as a bar; a seat and the base under it as one base
-            (sw, so), (sp, po) = _id_swaps(blocks[odd]), _splits(blocks[odd])
-            alt, owner = torch.cat([sw, sp]), torch.cat([so, po])
+        def rewrites(odd):  # a locker written as a bar or as a sideboard; a seat and the base under it as one base
+            (sw, so), (bx, bo), (sp, po) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd]), _splits(blocks[odd])
+            alt, owner = torch.cat([sw, bx, sp]), torch.cat([so, bo, po])
             fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)  # before the costlier tests
             alt, owner = alt[fits], owner[fits]
             same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
             alt, owner = alt[same], owner[same]
-            return (settle_programs(alt, size=N) if settled else alt), odd[owner]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), odd[owner]
 
-        def drops(odd):  # a part written twice over, once as templates would not
+        def twice(odd):  # two parts at once: a back written as a panel, the back support under it as a beam
+            (sw, so), (bx, bo) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd])
+            one, owner = torch.cat([sw, bx]), torch.cat([so, bo])
+            same = (execute(one, size=N) == tgt[odd[owner]]).flatten(1).all(1)
+            one, owner = one[same], owner[same]
+            (sw, so), (bx, bo) = _id_swaps(one), _box_swaps(one)
+            alt, owner = torch.cat([sw, bx]), owner[torch.cat([so, bo])]
+            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
+            alt, owner = alt[fits], owner[fits]
+            same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
+            alt, owner = alt[same], owner[same]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), odd[owner]
+
+        def drops(odd):  # a part written twice over, once as templates would not; a back as pieces
             dropped, owner = _drops(blocks[odd])
             goal = tgt[odd[owner]]
-            fixed = polish_programs(goal, dropped, rounds=min(polish, C.PRIOR_DROP_ROUNDS))
-            return (settle_programs(fixed, size=N) if settled else fixed), odd[owner]
+            fixed = polish_programs(goal, refit_backs(goal, dropped), rounds=min(polish, C.PRIOR_DROP_ROUNDS))
+            return (settle_programs(fixed, size=N, order=order) if settled else fixed), odd[owner]
 
-        for stage in (rewrites, drops):  # cheap first
+        for stage in (rewrites, twice, drops):  # cheap first
             if not len(odd):
                 break
             alt, shape = stage(odd)
@@ -497,8 +555,9 @@ def _add_missed(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> t
     """The missed-part step of :meth:`ProgramGenerator.infer`: for shapes drawn at least
     ``C.MISSED_MIN_IOU`` well, the best of :func:`~img2prog.executor.refine.missed_parts`
     (of exact ones, one a template would write first), polished, where it raises the
-    IoU.  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
-    from img2prog.executor.refine import first_best, missed_parts, polish_programs
+    IoU; a program with no room for a block is settled first (parts written twice
+    over, loops written as copies).  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.refine import first_best, missed_parts, polish_programs, settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import iou_batch
 
@@ -507,7 +566,11 @@ def _add_missed(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> t
     rows = ((cur < 1) & (cur >= C.MISSED_MIN_IOU)).nonzero(as_tuple=True)[0]
     if not len(rows):
         return blocks
-    cand, own = missed_parts(target[rows], blocks[rows])
+    base = blocks[rows]
+    full = base[:, -1, 0, 0] != C.ID_VACANT  # settled, a program often takes fewer blocks
+    if bool(full.any()):
+        base[full] = settle_programs(base[full], size=N)
+    cand, own = missed_parts(target[rows], base)
     if not len(cand):
         return blocks
     shape = rows[own]
@@ -542,6 +605,49 @@ def _id_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     out = blocks[b].clone()
     out[torch.arange(len(b), device=blocks.device), k, st, 0] = new
     return _mask_unused(out), b
+
+
+_BOX_IDS = tuple(sorted(C.CORNER_CUBOIDS | C.CENTRED_RECTANGLES | C.CENTRED_SQUARES | {C.ID_SIDEBOARD, C.ID_BACK}))
+"""The statement IDs that draw a plain box, each with its own way of writing it (a back
+untilted)."""
+
+
+def _box_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with one part drawing a plain box
+    (``_BOX_IDS``) written as another such ID drawing the same box, its arguments
+    rewritten for that ID: a corner and a span, or a centre and a half span, which
+    needs an even span, and a square's two equal ones (a locker written as the
+    sideboard of its box; a back untilted).  (S, K, 3, 8) and their shape indices (S,)."""
+    from img2prog.executor.refine import _id_mask
+    from img2prog.executor.symbolic import row_bounds
+
+    tok = blocks[..., 0]
+    boxes = _id_mask(tok, _BOX_IDS) & ((tok != C.ID_BACK) | (blocks[..., 7] == 0))
+    b, k, st = boxes.nonzero(as_tuple=True)
+    box = row_bounds(blocks[b, k, st]) - C.CENTER  # (n, 6) [lo0, lo1, lo2, hi0, hi1, hi2]
+    lo, span = box[:, :3], box[:, 3:] - box[:, :3]
+    out, owner = [], []
+    for new in _BOX_IDS:
+        row = torch.zeros(len(b), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+        row[:, 0], row[:, 1], row[:, 4] = new, lo[:, 0], span[:, 0]
+        ok = tok[b, k, st] != new
+        centred = [new in C.CENTRED_RECTANGLES | C.CENTRED_SQUARES | C.CENTRED_A1_PANELS,
+                   new in C.CENTRED_RECTANGLES | C.CENTRED_SQUARES]
+        for j in (1, 2):  # a1, a2
+            if centred[j - 1]:
+                ok &= span[:, j] % 2 == 0
+                row[:, 1 + j], row[:, 4 + j] = lo[:, j] + span[:, j] // 2, span[:, j] // 2
+            else:
+                row[:, 1 + j], row[:, 4 + j] = lo[:, j], span[:, j]
+        if new in C.CENTRED_SQUARES:
+            ok &= span[:, 1] == span[:, 2]
+            row[:, 6] = 0
+        ok &= (row[:, 1:] >= C.ARG_MIN).all(1) & (row[:, 1:] <= C.ARG_MAX).all(1)
+        prog = blocks[b[ok]].clone()
+        prog[torch.arange(int(ok.sum()), device=blocks.device), k[ok], st[ok]] = row[ok]
+        out.append(prog)
+        owner.append(b[ok])
+    return torch.cat(out), torch.cat(owner)
 
 
 def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -15,7 +15,8 @@ unknowable from its pixels; its relief is not.  Normals are in the OpenGL camera
 (+x right, +y up, +z toward the viewer), 0 on the background.
 
 Widths are sized for CPUs and the shipped-weights budget (``width=32`` is half of
-ResNet-18's 64); both networks run channels_last and under bf16 autocast.
+ResNet-18's 64); both networks run channels_last (from ``C.CHANNELS_LAST_MIN_WIDTH``) and under
+bf16 autocast.
 """
 from __future__ import annotations
 
@@ -68,6 +69,12 @@ class VoxelHeadConfig(_Config):
     width: int = 32
     latent: int = 200  # as ShapeHD's
     channels: tuple[int, int, int, int] = (128, 64, 32, 16)  # at N/8, N/4, N/2, N
+
+
+def _image_format(width: int) -> torch.memory_format:
+    """channels_last for an encoder of this width, unless too narrow for it
+    (``C.CHANNELS_LAST_MIN_WIDTH``)."""
+    return torch.channels_last if width >= C.CHANNELS_LAST_MIN_WIDTH else torch.contiguous_format
 
 
 class _Basic(nn.Module):
@@ -168,11 +175,12 @@ class SketchEstimator(nn.Module):
         self.silhouette = _Decoder(enc, cfg.decoder, 1)
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
-        self.to(memory_format=torch.channels_last)
+        self._fmt = _image_format(cfg.width)
+        self.to(memory_format=self._fmt)
 
     def forward(self, rgb: torch.Tensor) -> dict[str, torch.Tensor]:
         _check_image(rgb, 3, self.cfg.size, "rgb")
-        x = ((rgb - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
+        x = ((rgb - self.mean) / self.std).contiguous(memory_format=self._fmt)
         feats = self.encoder(x)
         normal = self.normal(feats).float()
         return {"depth": self.depth(feats).float(),
@@ -217,12 +225,13 @@ class VoxelHead(nn.Module):
             return nn.Sequential(nn.ConvTranspose3d(a, b, 4, 2, 1, bias=False), nn.BatchNorm3d(b), nn.ReLU(inplace=True))
 
         self.deconv = nn.Sequential(up(c0, c1), up(c1, c2), up(c2, c3), nn.Conv3d(c3, 1, 3, 1, 1))
-        self.encoder.to(memory_format=torch.channels_last)
+        self._fmt = _image_format(cfg.width)
+        self.encoder.to(memory_format=self._fmt)
         self.deconv.to(memory_format=torch.channels_last_3d)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         _check_image(x, 4, self.cfg.size, "sketch")
-        feats = self.encoder(x.contiguous(memory_format=torch.channels_last))
+        feats = self.encoder(x.contiguous(memory_format=self._fmt))
         z = self.code(feats[-1].mean((2, 3)))
         b = self.base
         h = z.view(len(z), -1, b, b, b).contiguous(memory_format=torch.channels_last_3d)

@@ -79,15 +79,16 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
             labelled.append((template, gt, execute(gt, size=N)))
             yield labelled[-1][2].unsqueeze(1)
 
+    # settled in the order decoded: the sorted form is what `infer` returns
     preds = infer_batches(model, targets(), workers=pool_size(workers, len(starts)), refine=refine, polish=polish, retry=retry,
-                          settle=False)
+                          settle=settle, order=False)
     for i, (s, pred) in enumerate(tqdm(zip(starts, preds), total=len(starts), desc="evaluate",
                                        disable=not progress)):
         (template, gt, target), labelled[i] = labelled[i], None
         pred = pred.to(device)
         relabelled = (gt != template).flatten(1).any(1)
         # the canonical form sorts the blocks; the order as decoded is scored too
-        in_order = settle_programs(pred, size=N, order=False) if settle else pred
+        in_order = pred
         pred = settle_programs(pred, size=N) if settle else pred
         ordered = (in_order == settle_programs(template, order=False)).flatten(1).all(1)
         live = live_blocks(gt)

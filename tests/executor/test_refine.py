@@ -9,7 +9,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
-                                      stand_legs_on_bars)
+                                      stand_legs_on_bars, straighten_steps, stack_ids_upward)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -873,3 +873,57 @@ def test_frame_corners_go_to_the_bars_along_a2():
     open_ = long_a1.clone()
     open_[0, 1, 0, 3] = 14
     assert torch.equal(give_corners_to_a2_bars(open_), open_)
+
+
+def _program(blocks) -> torch.Tensor:
+    """(10, 3, 8) from a list of blocks, each a list of up to three rows."""
+    out = torch.zeros(10, 3, 8, dtype=torch.long)
+    for k, rows in enumerate(blocks):
+        out[k, :len(rows)] = torch.tensor(rows)
+    return out
+
+
+def test_steps_along_two_axes_are_straightened():
+    # held-out shape 2284 of the fourth stream: side bars between a chair's legs, written
+    # two voxels longer and stepping two voxels along their length from one copy to the next
+    top, back = [[2, -8, -2, 0, 3, 7, 8, 0]], [[15, -5, 4, -8, 18, 2, 16, 4]]
+    legs = [[19, 2, 0, 12, 0, 0, 0, 0], [19, 2, 0, 0, 13, 0, 0, 0], [1, -13, -9, -7, 5, 2, 1, 0]]
+    label = _program([top, legs, [[19, 2, 0, 0, 13, 0, 0, 0], [12, -12, -7, -7, 1, 10, 1, 0]], back])
+    slanted = _program([top, legs, [[19, 2, 0, 2, 13, 0, 0, 0], [12, -12, -9, -7, 1, 12, 1, 0]], back])
+    # the same bars on their own: the slant is drawn, nothing hides it
+    bare = _program([top, [[19, 2, 0, 2, 13, 0, 0, 0], [12, -12, -9, -7, 1, 12, 1, 0]], back])
+    # an outer step along two axes (shape 1326): beams from a seat to a bar, one copy a voxel higher
+    beams = [[19, 2, 1, 20, 0, 0, 0, 0], [19, 2, 0, 0, 15, 0, 0, 0], [16, 1, -11, -8, 4, 2, 1, 0]]
+    chair = [[[3, 0, 0, 0, 2, 11, 0, 0]], [[19, 2, 0, 0, 20, 0, 0, 0], [1, -9, -11, -11, 9, 1, 2, 0]],
+             [[19, 2, 0, 0, 15, 0, 0, 0], [12, 5, -11, -8, 2, 22, 1, 0]]]
+    nested = _program([*chair, beams])
+    b = torch.stack([slanted, bare, nested])
+    got = straighten_steps(b)
+    assert torch.equal(execute(got), execute(b))
+    assert torch.equal(got[1], bare)
+    straight = got[[0, 2]]
+    loops = straight[..., :2, 0] == C.ID_TRANSLATE
+    assert (straight[..., :2, 2:5] != 0).sum(-1)[loops].eq(1).all()  # one axis each
+    assert torch.equal(settle_programs(slanted[None])[0], settle_programs(label[None])[0])
+    beams_label = [[19, 2, 0, 20, 0, 0, 0, 0], [19, 2, 0, 0, 15, 0, 0, 0], [16, 2, -11, -8, 3, 2, 1, 0]]
+    assert torch.equal(settle_programs(nested[None]), settle_programs(_program([*chair, beams_label])[None]))
+
+
+def test_stacked_parts_that_draw_alike_take_their_ids_by_height():
+    # held-out shape 3697 of the second stream: the seat written as the support under the
+    # support written as the seat
+    seat, support = [C.ID_TOP_SQUARE, -10, 0, 0, 5, 6, 0, 0], [C.ID_SUPPORT_CUBOID, -12, 0, 0, 2, 5, 0, 0]
+    base = [C.ID_BASE_CIRCLE, -13, 0, 0, 1, 6, 0, 0]
+    label = _program([[seat], [support], [base]])
+    swapped = label.clone()
+    swapped[0, 0, 0], swapped[1, 0, 0] = C.ID_SUPPORT_CUBOID, C.ID_TOP_SQUARE
+    # round ones: a base above the seat; and two parts at one height keep their IDs
+    discs = _program([[[C.ID_BASE_CIRCLE, 2, 0, 0, 1, 6, 0, 0]], [[C.ID_TOP_CIRCLE, -5, 0, 0, 2, 6, 0, 0]]])
+    level = _program([[[C.ID_TOP_SQUARE, -5, 0, 0, 2, 6, 0, 0]], [[C.ID_SUPPORT_CUBOID, -5, 0, 0, 3, 2, 0, 0]]])
+    b = torch.stack([swapped, discs, level])
+    got = stack_ids_upward(b)
+    assert torch.equal(execute(got), execute(b))
+    assert torch.equal(got[0], label)
+    assert got[1, :2, 0, 0].tolist() == [C.ID_TOP_CIRCLE, C.ID_BASE_CIRCLE]
+    assert torch.equal(got[2], level)
+    assert torch.equal(settle_programs(swapped[None])[0], settle_programs(label[None])[0])

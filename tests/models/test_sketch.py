@@ -235,3 +235,14 @@ def test_default_configs_keep_the_shipped_weights_small():
     assert n_sketch > 1_000_000 and n_head > 1_000_000  # the defaults are real networks, not the tiny ones
     # The tiny test configs are tiny.
     assert _params(SketchEstimator(SKETCH)) < 100_000 and _params(VoxelHead(HEAD)) < 100_000
+
+
+def test_narrow_encoders_run_in_the_default_memory_format():
+    # channels_last 1x1 stride-2 convolutions of 2-4 channels crash oneDNN's backward on
+    # some CPUs (C.CHANNELS_LAST_MIN_WIDTH); the shipped widths run channels_last
+    from img2prog.core import constants as C
+
+    assert VoxelHead(HEAD).encoder.stem[0].weight.is_contiguous()
+    assert SketchEstimator(SKETCH).encoder.stem[0].weight.is_contiguous()
+    wide = VoxelHeadConfig(size=32, grid=16, width=C.CHANNELS_LAST_MIN_WIDTH, latent=8, channels=(8, 8, 4, 4))
+    assert VoxelHead(wide).encoder.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
