@@ -1788,6 +1788,49 @@ def straighten_steps(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: i
 
 
 @torch.no_grad()
+def grid_diagonal_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                         drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a loop of two copies stepping diagonally, ``u + v`` along two axes, with the
+    same part drawn alone at the two other corners (``+u`` and ``+v``), as the 2 x 2 grid
+    of nested loops over it, where that draws the same (four chair beams written as a
+    diagonal pair and two single beams).  Templates write such grids as nested loops.
+    (B, K, 3, 8) -> same."""
+    K, dev = blocks.shape[1], blocks.device
+
+    def propose(sub: torch.Tensor):
+        tok = sub[..., 0]
+        plain = (tok[..., 0] != C.ID_VACANT) & (tok[..., 0] < C.ID_TRANSLATE) & (tok[..., 1] == C.ID_VACANT)
+        diag = (tok[..., 0] == C.ID_TRANSLATE) & (sub[..., 0, 1] == 2) & (tok[..., 2] == C.ID_VACANT)
+        diag &= ((sub[..., 0, 2:5] != 0).sum(-1) == 2) & _id_mask(tok[..., 1], _BOXES)
+        cands, owner = [], []
+        for m, k in diag.nonzero().tolist():
+            part, step = sub[m, k, 1], sub[m, k, 0, 2:5]
+            axes = step.nonzero()[:, 0].tolist()
+            u, v = torch.zeros(3, dtype=step.dtype, device=dev), torch.zeros(3, dtype=step.dtype, device=dev)
+            u[axes[0]], v[axes[1]] = step[axes[0]], step[axes[1]]
+            same = plain[m] & (sub[m, :, 0, 0] == part[0]) & (sub[m, :, 0, 4:] == part[4:]).all(-1)
+            at_u = same & (sub[m, :, 0, 1:4] == part[1:4] + u).all(-1)
+            at_v = same & (sub[m, :, 0, 1:4] == part[1:4] + v).all(-1)
+            if not (bool(at_u.any()) and bool(at_v.any())):
+                continue
+            i, j = int(at_u.nonzero()[0, 0]), int(at_v.nonzero()[0, 0])
+            c = sub[m].clone()
+            c[k] = 0
+            c[k, 0, :2], c[k, 0, 2:5] = torch.tensor([C.ID_TRANSLATE, 2]), u
+            c[k, 1, :2], c[k, 1, 2:5] = torch.tensor([C.ID_TRANSLATE, 2]), v
+            c[k, 2] = part
+            keep = [x for x in range(K) if x not in (i, j)]
+            c = torch.cat([c[keep], torch.zeros(2, *c.shape[1:], dtype=c.dtype, device=dev)])
+            cands.append(c)
+            owner.append(m)
+        if not cands:
+            return None
+        return torch.stack(cands), torch.tensor(owner, dtype=torch.long, device=dev)
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=2)
+
+
+@torch.no_grad()
 def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                              drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a horizontal bar :data:`C.THICK_BAR` or more voxels thick as the sideboard of
@@ -1998,6 +2041,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     template labels are given (:func:`img2prog.data.programs.sample_blocks`) and that
     inference ends with, so that programs drawing the same voxels compare equal where
     no input could tell them apart.  :func:`drop_hidden_blocks`, :func:`straighten_steps`,
+    :func:`grid_diagonal_copies`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
     :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
@@ -2021,6 +2065,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         before = blocks[todo]
         b, d = drop_hidden_blocks(before, size=size), drawn[todo]
         b = straighten_steps(b, size=size, drawn=d)
+        b = grid_diagonal_copies(b, size=size, drawn=d)
         b = lower_hidden_tops(b, size=size, drawn=d)
         b = raise_hidden_bottoms(b, size=size, drawn=d)
         # after bottoms rise: panels starting inside a seat stand on it, and a seat's

@@ -491,14 +491,24 @@ class ProgramGenerator(nn.Module):
         odd = odd.nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
 
-        def rewrites(odd):  # a locker written as a bar or as a sideboard; a seat and the base under it as one base
-            (sw, so), (bx, bo), (sp, po) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd]), _splits(blocks[odd])
-            alt, owner = torch.cat([sw, bx, sp]), torch.cat([so, bo, po])
-            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)  # before the costlier tests
-            alt, owner = alt[fits], owner[fits]
+        def exact_forms(alt, owner, odd, *, ranged_first: bool):  # rewrites (M, K, 3, 8) of shapes
+            # odd[owner] that draw them, settled, within the prior's ranges: those of the settled
+            # form (two loops of one pair of beams, one written as bars, are one nested loop only
+            # once settled), or, for the larger sets, of the rewrite itself, a cheap filter first
+            if ranged_first:
+                fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
+                alt, owner = alt[fits], owner[fits]
             same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
             alt, owner = alt[same], owner[same]
-            return (settle_programs(alt, size=N, order=order) if settled else alt), odd[owner]
+            canon = settle_programs(alt, size=N, order=order)
+            fits = torch.from_numpy(load_prior().in_range(canon)).to(dev)
+            return (canon if settled else alt)[fits], odd[owner[fits]]
+
+        def rewrites(odd):  # a locker written as a bar or as a sideboard; a seat and the base under it as one base
+            (sw, so), (bx, bo), (sp, po) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd]), _splits(blocks[odd])
+            a, sa = exact_forms(torch.cat([sw, bx]), torch.cat([so, bo]), odd, ranged_first=False)
+            b, sb = exact_forms(sp, po, odd, ranged_first=True)  # every layer, every ID: many
+            return torch.cat([a, b]), torch.cat([sa, sb])
 
         def twice(odd):  # two parts at once: a back written as a panel, the back support under it as a beam
             (sw, so), (bx, bo) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd])
@@ -506,12 +516,7 @@ class ProgramGenerator(nn.Module):
             same = (execute(one, size=N) == tgt[odd[owner]]).flatten(1).all(1)
             one, owner = one[same], owner[same]
             (sw, so), (bx, bo) = _id_swaps(one), _box_swaps(one)
-            alt, owner = torch.cat([sw, bx]), owner[torch.cat([so, bo])]
-            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
-            alt, owner = alt[fits], owner[fits]
-            same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
-            alt, owner = alt[same], owner[same]
-            return (settle_programs(alt, size=N, order=order) if settled else alt), odd[owner]
+            return exact_forms(torch.cat([sw, bx]), owner[torch.cat([so, bo])], odd, ranged_first=True)
 
         def drops(odd):  # a part written twice over, once as templates would not; a back as pieces
             dropped, owner = _drops(blocks[odd])

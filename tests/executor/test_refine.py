@@ -9,7 +9,8 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
-                                      stand_legs_on_bars, straighten_steps, stack_ids_upward)
+                                      stand_legs_on_bars, straighten_steps, stack_ids_upward,
+                                      grid_diagonal_copies)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -927,3 +928,21 @@ def test_stacked_parts_that_draw_alike_take_their_ids_by_height():
     assert got[1, :2, 0, 0].tolist() == [C.ID_TOP_CIRCLE, C.ID_BASE_CIRCLE]
     assert torch.equal(got[2], level)
     assert torch.equal(settle_programs(swapped[None])[0], settle_programs(label[None])[0])
+
+
+def test_diagonal_copies_with_the_other_corners_are_a_grid():
+    # held-out shape 1893 of the fifth stream: four one-voxel chair beams written as a
+    # loop stepping diagonally and two single beams
+    seat, back = [[3, -1, -2, 0, 1, 9, 0, 0]], [[15, 0, 5, -9, 13, 3, 18, 4]]
+    bars = [[19, 2, 0, 0, 17, 0, 0, 0], [12, 1, -10, -9, 2, 15, 1, 0]]
+    beam = [16, 0, -10, -9, 1, 1, 1, 0]
+    grid = _program([seat, bars, [[19, 2, 0, 14, 0, 0, 0, 0], [19, 2, 0, 0, 17, 0, 0, 0], beam], back])
+    diagonal = _program([seat, bars, [[16, 0, -10, 8, 1, 1, 1, 0]], [[16, 0, 4, -9, 1, 1, 1, 0]],
+                         [[19, 2, 0, 14, 17, 0, 0, 0], beam], back])
+    # a diagonal pair alone stays as it is
+    pair = _program([seat, [[19, 2, 0, 14, 17, 0, 0, 0], beam], back])
+    b = torch.stack([diagonal, pair])
+    got = grid_diagonal_copies(b)
+    assert torch.equal(execute(got), execute(b))
+    assert torch.equal(got[1], pair)
+    assert torch.equal(settle_programs(diagonal[None]), settle_programs(grid[None]))
