@@ -59,7 +59,7 @@ def programs(*, blocks_only: bool = False, max_statements: int = 6):
                                  max_statements=max_statements))
 
 
-def held_out_shape(index: int, *, seed: int = 1_000_003):
+def held_out_shape(index: int, *, seed: int = C.EVAL_SEED):
     """Shape ``index`` of ``evaluate generator``'s held-out stream (tables and chairs):
     its canonical label (1, K, 3, 8) and its voxels as an input (1, 1, N, N, N) float."""
     import torch

@@ -184,3 +184,15 @@ def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed
     other = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert not torch.equal(other, truth) and torch.equal(execute(other), execute(truth))
     assert not load_prior().plausible(other)[0]
+
+
+def test_blocks_in_range_marks_the_blocks_outside():
+    labels = _labels(10, 6)
+    prior = TemplatePrior({"x": KindRanges.from_labels(labels)}, {})
+    inside = prior.blocks_in_range(labels)
+    assert inside.shape == labels.shape[:2] and inside.all()
+    odd = labels.copy()
+    odd[0, 0, 0, 1] = 99  # an argument no label has
+    got = prior.blocks_in_range(odd)
+    assert not got[0, 0] and got[0, 1:].all() and got[1:].all()
+    assert np.array_equal(prior.in_range(odd), got.all(1))

@@ -341,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("what", choices=["generator", "executor"])
     ev.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
-    ev.add_argument("--seed", type=int, default=1_000_003, help="held-out stream (training never uses it)")
+    ev.add_argument("--seed", type=int, default=C.EVAL_SEED, help="held-out stream (training never uses it)")
     ev.add_argument("--json", type=Path, help="also write the result here")
     ev.add_argument("--refine", type=int, metavar="K", help="generator: " + REFINE_HELP)
     ev.add_argument("--polish", type=int, metavar="R", help="generator: " + POLISH_HELP)

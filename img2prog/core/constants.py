@@ -16,6 +16,11 @@ GRID_SIZE: int = 32
 CENTER: int = GRID_SIZE // 2
 """Program coordinates are offsets from this voxel index."""
 
+EVAL_SEED: int = 1_000_003
+"""The held-out stream of ``evaluate generator`` / ``evaluate executor`` and of the
+training's periodic evaluation (sample i from ``default_rng([seed, i])``); training
+never draws from it."""
+
 MAX_ROWS: int = 20
 """Rows of the reference flat label form (N, 20, 8)."""
 

@@ -88,13 +88,18 @@ class KindRanges:
     def in_range(self, blocks: np.ndarray) -> np.ndarray:
         """(B, K, 3, 8) -> (B,) bool: every block of a known kind and within its ranges
         (the multiset not looked at)."""
+        return self.blocks_in_range(blocks).all(1)
+
+    def blocks_in_range(self, blocks: np.ndarray) -> np.ndarray:
+        """(B, K, 3, 8) -> (B, K) bool: each block vacant, or of a known kind and
+        within its ranges."""
         code = block_codes(blocks)
         args = blocks[..., 1:].reshape(*code.shape, _ARGS)
         if not len(self.codes):
-            return (code == 0).all(1)
+            return code == 0
         i = np.searchsorted(self.codes, code).clip(0, len(self.codes) - 1)
         inside = (self.codes[i] == code) & (args >= self.lo[i]).all(-1) & (args <= self.hi[i]).all(-1)
-        return (inside | (code == 0)).all(1)
+        return inside | (code == 0)
 
     def to_json(self) -> dict:
         return {"codes": self.codes.tolist(), "lo": self.lo.tolist(), "hi": self.hi.tolist(),
@@ -137,6 +142,15 @@ class TemplatePrior:
         out = np.zeros(len(b), dtype=bool)
         for part in self.categories.values():
             out |= part.in_range(b)
+        return out
+
+    def blocks_in_range(self, blocks) -> np.ndarray:
+        """(B, K, 3, 8) programs (numpy or torch) -> (B, K) bool: each block within the
+        ranges of its kind for some category."""
+        b = np.asarray(blocks.cpu() if hasattr(blocks, "cpu") else blocks).astype(np.int64)
+        out = np.zeros(b.shape[:2], dtype=bool)
+        for part in self.categories.values():
+            out |= part.blocks_in_range(b)
         return out
 
     def to_json(self) -> dict:

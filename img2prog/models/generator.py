@@ -236,7 +236,7 @@ class ProgramGenerator(nn.Module):
             values under the predicted distributions.
         """
         from img2prog.core.check import check_shape
-        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs
+        from img2prog.executor.refine import polish_programs, refine_blocks, settle_programs, sort_blocks
         from img2prog.executor.symbolic import execute
 
         g = str(self.cfg.grid)
@@ -330,10 +330,12 @@ class ProgramGenerator(nn.Module):
             blocks = self._finish(target, blocks, refine=refine, polish=polish, refit=refit, sidestep=sidestep,
                                   append=append)
         if settle:
+            searched = sort_blocks(blocks) if order else blocks
             blocks = settle_programs(blocks, size=N, order=order)
             if polish and refit:  # edits the settled form offers (parts written twice over hide them)
                 blocks = self._settled_again(target, blocks, refine=refine, polish=polish, sidestep=sidestep,
-                                             append=append, order=order)
+                                             append=append, order=order,
+                                             changed=(blocks != searched).flatten(1).any(1))
         if retry and polish and C.PRIOR_RECHECK:
             blocks = self._reconsider(target, blocks, polish=polish, settled=settle, order=order)
         out = {"blocks": blocks}
@@ -363,13 +365,15 @@ class ProgramGenerator(nn.Module):
         return blocks
 
     def _settled_again(self, target, blocks, *, refine: int, polish: int, sidestep: int,
-                       append: bool, order: bool = True) -> torch.Tensor:
+                       append: bool, order: bool = True, changed: torch.Tensor | None = None) -> torch.Tensor:
         """The second pass of :meth:`infer`: settled programs (B, K, 3, 8) still not
-        drawing their target are polished again and go through :meth:`_finish` once
-        more, settled, and kept where that raises the IoU.  Settling writes parts the
-        search drew twice over, or as overlapping pieces, as one, and only then does a
-        single edit reach some fixes (a seat one layer too thick over a support one
-        layer too short, drawn as two pieces of seat).  (B, K, 3, 8) -> same."""
+        drawing their target, of those settling rewrote (``changed`` (B,) bool, default
+        all; it is the same search again on the rest), are polished again and go through
+        :meth:`_finish` once more, settled, and kept where that raises the IoU.
+        Settling writes parts the search drew twice over, or as overlapping pieces, as
+        one, and only then does a single edit reach some fixes (a seat one layer too
+        thick over a support one layer too short, drawn as two pieces of seat).
+        (B, K, 3, 8) -> same."""
         from img2prog.executor.refine import polish_programs, settle_programs
         from img2prog.executor.symbolic import execute
         from img2prog.metrics.shape import iou_batch
@@ -377,7 +381,7 @@ class ProgramGenerator(nn.Module):
         tgt = target[:, 0] > 0.5
         N = tgt.shape[-1]
         cur = iou_batch(tgt, execute(blocks, size=N))
-        rows = (cur < 1).nonzero(as_tuple=True)[0]
+        rows = ((cur < 1) & (True if changed is None else changed)).nonzero(as_tuple=True)[0]
         if not len(rows):
             return blocks
         alt = polish_programs(tgt[rows], blocks[rows], rounds=polish)
@@ -481,7 +485,8 @@ class ProgramGenerator(nn.Module):
         decodings: those cost a network pass per block, for nothing more (measured on
         the held-out shapes the check fixes).  (B, K, 3, 8) -> same."""
         from img2prog.data.prior import load_prior
-        from img2prog.executor.refine import _drops, first_best, polish_programs, refit_backs, settle_programs
+        from img2prog.executor.refine import (_drops, first_best, nest_shifted_copies, polish_programs,
+                                              refit_backs, settle_programs)
         from img2prog.executor.symbolic import execute
 
         tgt = target[:, 0] > 0.5
@@ -492,17 +497,19 @@ class ProgramGenerator(nn.Module):
         blocks = blocks.clone()
 
         def exact_forms(alt, owner, odd, *, ranged_first: bool):  # rewrites (M, K, 3, 8) of shapes
-            # odd[owner] that draw them, settled, within the prior's ranges: those of the settled
-            # form (two loops of one pair of beams, one written as bars, are one nested loop only
-            # once settled), or, for the larger sets, of the rewrite itself, a cheap filter first
+            # odd[owner] that draw them, settled, within the prior's ranges: of the rewrite itself
+            # (a cheap filter first, for the larger sets), or once copies are nested (two loops
+            # of one pair of beams, one written as bars, are one nested loop)
+            prior = load_prior()
             if ranged_first:
-                fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
+                fits = torch.from_numpy(prior.in_range(alt)).to(dev)
                 alt, owner = alt[fits], owner[fits]
             same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
             alt, owner = alt[same], owner[same]
-            canon = settle_programs(alt, size=N, order=order)
-            fits = torch.from_numpy(load_prior().in_range(canon)).to(dev)
-            return (canon if settled else alt)[fits], odd[owner[fits]]
+            if not ranged_first:
+                fits = torch.from_numpy(prior.in_range(nest_shifted_copies(alt, size=N))).to(dev)
+                alt, owner = alt[fits], owner[fits]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), odd[owner]
 
         def rewrites(odd):  # a locker written as a bar or as a sideboard; a seat and the base under it as one base
             (sw, so), (bx, bo), (sp, po) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd]), _splits(blocks[odd])
@@ -513,6 +520,11 @@ class ProgramGenerator(nn.Module):
         def twice(odd):  # two parts at once: a back written as a panel, the back support under it as a beam
             (sw, so), (bx, bo) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd])
             one, owner = torch.cat([sw, bx]), torch.cat([so, bo])
+            # the first change must bring a block the prior's ranges do not hold into them
+            prior = load_prior()
+            outside = torch.from_numpy((~prior.blocks_in_range(blocks[odd])).sum(1)).to(dev)
+            fewer = torch.from_numpy((~prior.blocks_in_range(one)).sum(1)).to(dev) < outside[owner]
+            one, owner = one[fewer], owner[fewer]
             same = (execute(one, size=N) == tgt[odd[owner]]).flatten(1).all(1)
             one, owner = one[same], owner[same]
             (sw, so), (bx, bo) = _id_swaps(one), _box_swaps(one)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
+from img2prog.core import constants as C
 from img2prog.data.blocks import DEFAULT_MIX  # template categories and their training shares
 
 
@@ -26,7 +27,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     categories: dict = field(default_factory=lambda: dict(DEFAULT_MIX))
     seed: int = 0
-    eval_seed: int = 1_000_003
+    eval_seed: int = C.EVAL_SEED
     eval_every: int = 1000
     eval_count: int = 500
     ckpt_every: int = 200

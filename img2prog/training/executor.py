@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from img2prog.core import constants as C
 from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
 from img2prog.training.config import TrainConfig
@@ -63,7 +64,7 @@ def training_batch(cfg: ExecutorTrainConfig, step: int, *, rank: int = 0, device
 
 
 @torch.no_grad()
-def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = 1_000_003, empty_share: float = 0.1,
+def evaluate_executor(model: NeuralExecutor, *, count: int = 2000, seed: int = C.EVAL_SEED, empty_share: float = 0.1,
                       categories: dict | None = None, batch: int = 256, device=None,
                       progress: bool = False) -> dict:
     """IoU (threshold 0.5 on the sigmoid) against the symbolic executor on ``count``

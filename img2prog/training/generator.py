@@ -34,7 +34,7 @@ PRESETS = {
 
 
 @torch.no_grad()
-def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = 1_000_003,
+def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = C.EVAL_SEED,
                        categories=("table", "chair"), batch: int = 250, device=None,
                        progress: bool = False, refine: int = 0,
                        polish: int = 0, retry: int = 0, settle: bool = True, workers: int = 1) -> dict:
