@@ -479,14 +479,15 @@ class ProgramGenerator(nn.Module):
         statement ID changed, its arguments kept or rewritten to draw the same box
         (``_box_swaps``), and each part with a height cut in two at every layer, one
         half with any ID; (2) two parts' IDs changed so; (3) each block dropped, the
-        tilted backs refitted (a back written as pieces) and the rest polished.  Of a stage's exact programs with a plausible canonical form, the
-        one whose multiset of block kinds templates write most often (the first of
-        those) replaces the shape's (settled when ``settled``).  Rewrites, not new
+        tilted backs refitted (a back written as pieces) and the rest polished.  Of a
+        stage's exact programs with a plausible canonical form, the one whose multiset
+        of block kinds templates write most often (the first of those) replaces the
+        shape's (settled when ``settled``).  Rewrites, not new
         decodings: those cost a network pass per block, for nothing more (measured on
         the held-out shapes the check fixes).  (B, K, 3, 8) -> same."""
         from img2prog.data.prior import load_prior
-        from img2prog.executor.refine import (_drops, first_best, nest_shifted_copies, polish_programs,
-                                              refit_backs, settle_programs)
+        from img2prog.executor.refine import (_draws_as, _drops, first_best, nest_shifted_copies,
+                                              polish_programs, refit_backs, settle_programs)
         from img2prog.executor.symbolic import execute
 
         tgt = target[:, 0] > 0.5
@@ -504,7 +505,7 @@ class ProgramGenerator(nn.Module):
             if ranged_first:
                 fits = torch.from_numpy(prior.in_range(alt)).to(dev)
                 alt, owner = alt[fits], owner[fits]
-            same = (execute(alt, size=N) == tgt[odd[owner]]).flatten(1).all(1)
+            same = _draws_as(alt, tgt[odd[owner]], size=N)
             alt, owner = alt[same], owner[same]
             if not ranged_first:
                 fits = torch.from_numpy(prior.in_range(nest_shifted_copies(alt, size=N))).to(dev)
@@ -525,7 +526,7 @@ class ProgramGenerator(nn.Module):
             outside = torch.from_numpy((~prior.blocks_in_range(blocks[odd])).sum(1)).to(dev)
             fewer = torch.from_numpy((~prior.blocks_in_range(one)).sum(1)).to(dev) < outside[owner]
             one, owner = one[fewer], owner[fewer]
-            same = (execute(one, size=N) == tgt[odd[owner]]).flatten(1).all(1)
+            same = _draws_as(one, tgt[odd[owner]], size=N)
             one, owner = one[same], owner[same]
             (sw, so), (bx, bo) = _id_swaps(one), _box_swaps(one)
             return exact_forms(torch.cat([sw, bx]), owner[torch.cat([so, bo])], odd, ranged_first=True)
