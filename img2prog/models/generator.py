@@ -330,9 +330,10 @@ class ProgramGenerator(nn.Module):
             blocks = self._finish(target, blocks, refine=refine, polish=polish, refit=refit, sidestep=sidestep,
                                   append=append)
         if settle:
-            searched = sort_blocks(blocks) if order else blocks
+            searched = blocks
             blocks = settle_programs(blocks, size=N, order=order)
             if polish and refit:  # edits the settled form offers (parts written twice over hide them)
+                searched = sort_blocks(searched) if order else searched  # sorting alone is no rewrite
                 blocks = self._settled_again(target, blocks, refine=refine, polish=polish, sidestep=sidestep,
                                              append=append, order=order,
                                              changed=(blocks != searched).flatten(1).any(1))
