@@ -59,3 +59,54 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
         out["shapes_per_s"][f"programs_batch_{bs}"] = round(_rate(run_objects, count, seconds))
     out["load_average_after"] = round(os.getloadavg()[0], 2)  # other work on the cores skews the figures
     return out
+
+
+def bench_train(*, what: str = "generator", steps: int = 5, batch: int | None = None, device=None,
+                seed: int = 0) -> dict:
+    """Seconds per training step of ``what`` (``generator`` or ``executor``), default
+    config: a batch drawn, forward, backward and optimiser step, as ``train`` runs them.
+
+    The precision is the one training picks (:func:`img2prog.core.precision.bf16_fast`;
+    ``IMG2PROG_BF16=0/1`` forces it); ``cpu_hours_per_1000_steps`` counts wall time x
+    threads, as the trainer's ``cpu_hours`` does.  One untimed step first (warm-up)."""
+    import dataclasses
+
+    import torch
+
+    from img2prog.core.errors import Img2ProgError
+    from img2prog.core.precision import bf16_fast
+    from img2prog.training.loop import train_step
+
+    if what == "generator":
+        from img2prog.training.generator import PRESETS, _GeneratorTask as Task
+    elif what == "executor":
+        from img2prog.training.executor import PRESETS, _ExecutorTask as Task
+    else:
+        raise Img2ProgError(f"bench train: expected generator or executor, got {what!r}")
+    if steps < 1:
+        raise Img2ProgError(f"bench train: expected at least 1 step, got {steps}")
+    device = torch.device(device or "cpu")
+    cfg = PRESETS["default"]
+    cfg = dataclasses.replace(cfg, seed=seed, **({"batch": batch} if batch else {}))
+    torch.manual_seed(seed)
+    task = Task(cfg, device)
+    model = task.model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def sync():
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    times = []
+    for step in range(steps + 1):
+        t0 = time.perf_counter()
+        train_step(task, model, opt, task.batch(step, 0), clip=cfg.clip)
+        sync()
+        times.append(time.perf_counter() - t0)
+    per = float(np.median(times[1:]))
+    threads = torch.get_num_threads()
+    return {"what": what, "batch": cfg.batch, "steps": steps, "device": str(device), "threads": threads,
+            "bf16": bool(cfg.bf16 and bf16_fast(device)), "cpu": platform.processor() or platform.machine(),
+            "s_per_step": round(per, 3), "s_per_step_each": [round(t, 3) for t in times[1:]],
+            "cpu_hours_per_1000_steps": round(per * threads * 1000 / 3600, 3) if device.type == "cpu" else None,
+            "load_average": round(os.getloadavg()[0], 2)}

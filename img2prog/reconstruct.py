@@ -28,6 +28,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.core.errors import InputError
+from img2prog.core.precision import autocast
 
 __all__ = ["ImageStage", "reconstruct_photo", "write_reconstruction", "reconstruct_pix3d", "pix3d_scores",
            "protocol_grid"]
@@ -78,7 +79,7 @@ class ImageStage:
         d = torch.from_numpy(depth).float()[None, None]
         m = torch.from_numpy(np.asarray(mask, bool))[None, None]
         x = sketch_to_voxel_input(relative_depth(d, m), torch.from_numpy(normal).float()[None], m).to(self.device)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cpu"):
+        with autocast(self.device, enabled=self.device.type == "cpu"):
             prob = self.head(x).sigmoid()
         return prob[0].float().cpu().numpy()
 

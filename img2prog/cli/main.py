@@ -132,6 +132,14 @@ def cmd_bench(a) -> int:
             workers = pool_size(0 if a.workers is None else _workers(a.workers), -(-count // bs))
             print(json.dumps(bench_infer(batch=bs, count=count, weights=a.weights, workers=workers,
                                          device=_device(a.device), seed=a.seed, **_search(a))))
+    elif a.what.startswith("train-"):
+        from img2prog.bench import bench_train
+
+        if a.threads:
+            import torch
+            torch.set_num_threads(a.threads)
+        print(json.dumps(bench_train(what=a.what[len("train-"):], steps=a.count or 5,
+                                     batch=(a.batch or [None])[0], device=_device(a.device), seed=a.seed)))
     else:
         from img2prog.cli.render_commands import bench_render
 
@@ -378,19 +386,22 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
-    b.add_argument("what", choices=["executor", "infer", "render"])
+    b.add_argument("what", choices=["executor", "infer", "render", "train-generator", "train-executor"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
     b.add_argument("--polish", type=int, metavar="R", help="infer: " + POLISH_HELP)
     b.add_argument("--retry", type=int, metavar="B", help="infer: " + RETRY_HELP)
     b.add_argument("--no-settle", action="store_true", help="infer: " + SETTLE_HELP)
     b.add_argument("--count", type=int,
-                   help="template programs (executor 1024, infer 256, render 200 split over chair and table)")
-    b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64)")
+                   help="template programs (executor 1024, infer 256, render 200 split over chair and table); "
+                        "train-*: timed steps (5)")
+    b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64; "
+                   "train-*: one, the config's by default)")
     b.add_argument("--size", type=int, help="grid side (executor 32) or image side (render 128)")
     b.add_argument("--views", type=int, default=5, help="render: views per program")
     b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core from 4 batches on)")
     b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
+    b.add_argument("--threads", type=int, help="train-*: torch CPU threads")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--device")
     b.set_defaults(run=cmd_bench)

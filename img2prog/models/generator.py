@@ -134,7 +134,13 @@ class ProgramGenerator(nn.Module):
         B, K = blocks.shape[:2]
         feats = target.new_zeros(B, K, self.cfg.feature, dtype=torch.float32)
         b, k = live.nonzero(as_tuple=True)
-        enc = self.encode(target[b], canvases[b, k].to(target.dtype))
+        # as in `infer`: the target's half of the first convolution once per shape, not
+        # per block; the same sums as `encode` (`img2prog bench train-generator`, one
+        # AVX2 thread: 0.83-0.88 s/step, 0.90-0.99 with the channels concatenated)
+        cl = torch.channels_last_3d
+        target_stem = self.encoder.stem_conv(target.contiguous(memory_format=cl), 0, 1, bias=True)
+        part = self.encoder.stem_conv(canvases[b, k].to(target.dtype).contiguous(memory_format=cl), 1, 2, bias=False)
+        enc = self.encoder.head(self.encoder.stem_rest(part + target_stem[b]))
         feats = feats.index_put((b, k), enc.float())
         h = feats.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)

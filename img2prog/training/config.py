@@ -31,7 +31,7 @@ class TrainConfig:
     eval_every: int = 1000
     eval_count: int = 500
     ckpt_every: int = 200
-    bf16: bool = True
+    bf16: bool = True  # bf16 autocast where the device runs it fast (core.precision), fp32 elsewhere
     clip: float = 1.0
 
     def to_dict(self) -> dict:

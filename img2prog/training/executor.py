@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from img2prog.core import constants as C
+from img2prog.core.precision import autocast
 from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.neural_executor import NeuralExecutor, NeuralExecutorConfig
 from img2prog.training.config import TrainConfig
@@ -138,7 +139,7 @@ class _ExecutorTask:
         from img2prog.losses.program import weighted_voxel_bce
 
         probs, args, target = batch
-        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        with autocast(self.dev, enabled=self.cfg.bf16):
             logits = model(probs, args)
         return weighted_voxel_bce(logits.float(), target, pos_weight=self.cfg.pos_weight), {}
 

@@ -2,7 +2,8 @@
 
 Made for CPUs: programs are drawn on the fly (no data set on disk, never the same
 batch twice), teacher canvases come from one batched executor pass, only the live
-blocks are encoded, the encoder runs in bf16 autocast with channels_last.
+blocks are encoded, the encoder runs channels_last, in bf16 autocast where the CPU has it natively
+(:mod:`img2prog.core.precision`).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pathlib import Path
 import torch
 
 from img2prog.core import constants as C
+from img2prog.core.precision import autocast
 from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
 from img2prog.training.config import TrainConfig
 
@@ -23,10 +25,18 @@ class GeneratorTrainConfig(TrainConfig):
     model: GeneratorConfig = field(default_factory=GeneratorConfig)
     steps: int = 12_000
     init: str = ""  # warm start: the weights of this generator checkpoint whose names and shapes fit
+    # "raw": the templates' own programs (measured: trains to a better search result than
+    # "canonical", the settled labels evaluation compares with; inference settles either way)
+    labels: str = "raw"
+
+    def __post_init__(self):
+        if self.labels not in ("raw", "canonical"):
+            raise ValueError(f"labels: expected 'raw' or 'canonical', got {self.labels!r}")
 
 
 PRESETS = {
     "default": GeneratorTrainConfig(),
+    "canonical": GeneratorTrainConfig(labels="canonical"),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                  steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
@@ -131,7 +141,8 @@ class _GeneratorTask:
         from img2prog.data.programs import sample_blocks
         from img2prog.executor.symbolic import execute
 
-        blocks_np, _ = sample_blocks(self.cfg.categories, self.cfg.batch, [self.cfg.seed, rank, step])
+        blocks_np, _ = sample_blocks(self.cfg.categories, self.cfg.batch, [self.cfg.seed, rank, step],
+                                     settle=self.cfg.labels == "canonical")
         blocks = torch.from_numpy(blocks_np).to(self.dev)
         canv, live = teacher_canvases(blocks, size=self.cfg.model.grid)
         return blocks, canv, live, execute(blocks, size=self.cfg.model.grid).unsqueeze(1).float()
@@ -140,7 +151,7 @@ class _GeneratorTask:
         from img2prog.losses.program import generator_loss
 
         blocks, canv, live, target = batch
-        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        with autocast(self.dev, enabled=self.cfg.bf16):
             logits, arg_logits = model(target, canv.unsqueeze(2), blocks, live)
         return generator_loss(logits.float(), arg_logits.float(), blocks, live)
 

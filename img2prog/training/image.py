@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from img2prog.core import constants as C
 from img2prog.core.errors import CheckpointError, InputError
+from img2prog.core.precision import autocast
 from img2prog.data.image_batches import ImageAugment, image_batch, pack_rendered
 from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, VoxelHeadConfig,
                                     sketch_to_voxel_input)
@@ -121,7 +122,7 @@ def _resize_voxels(v: torch.Tensor, n: int) -> torch.Tensor:
 @torch.no_grad()
 def predict_sketch(model: SketchEstimator, rgb: torch.Tensor, *, bf16: bool = True) -> dict[str, torch.Tensor]:
     """Run the estimator on ``(B, 3, S, S)``; adds ``prob`` (silhouette probabilities)."""
-    with torch.autocast(rgb.device.type, dtype=torch.bfloat16, enabled=bf16):
+    with autocast(rgb.device, enabled=bf16):
         out = model(rgb)
     out["prob"] = out["silhouette"].sigmoid()
     return out
@@ -206,7 +207,7 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
             else:
                 p = predict_sketch(sketch, b["rgb"])
                 x = sketch_to_voxel_input(p["depth"], p["normal"], p["prob"] >= C.SILHOUETTE_THRESHOLD)
-            with torch.autocast(dev.type, dtype=torch.bfloat16):
+            with autocast(dev):
                 prob = head(x).sigmoid()
             ious[src] += iou_batch(target, prob >= 0.5).cpu().tolist()
             for k in range(len(prob)):
@@ -260,7 +261,7 @@ class _SketchTask(_ImageTask):
         from img2prog.losses.image import sketch_loss
 
         b, _ = batch  # (the sketch task draws no noise of its own)
-        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        with autocast(self.dev, enabled=self.cfg.bf16):
             pred = model(b["rgb"])
         return sketch_loss(pred, b, depth_weight=self.cfg.depth_weight, normal_weight=self.cfg.normal_weight,
                            silhouette_weight=self.cfg.silhouette_weight)
@@ -309,7 +310,7 @@ class _VoxelTask(_ImageTask):
                 p = predict_sketch(self.sketch, b["rgb"][:k])
                 xp = sketch_to_voxel_input(p["depth"], p["normal"], p["prob"] >= C.SILHOUETTE_THRESHOLD)
                 x = torch.cat([xp, x[k:]])
-        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        with autocast(self.dev, enabled=self.cfg.bf16):
             logits = model(x)
         target = _resize_voxels(b["voxels"], self.cfg.model.grid)
         loss = voxel_loss(logits, target, pos_weight=self.cfg.pos_weight)

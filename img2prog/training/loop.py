@@ -46,6 +46,16 @@ def run(cfg, make_task, out: str | Path, *, resume: bool = False, device=None, p
         shutdown(info)
 
 
+def train_step(task: Task, model: torch.nn.Module, opt, batch, *, clip: float) -> tuple[torch.Tensor, dict]:
+    """One optimiser step on ``batch`` (``model`` may be the DDP wrapper); -> loss, its parts."""
+    loss, parts = task.loss(model, batch)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+    opt.step()
+    return loss, parts
+
+
 def fit(cfg, task: Task, out: str | Path, *, info, resume: bool = False, progress: bool = True,
         log=print) -> dict:
     """Train ``task.model`` for ``cfg.steps`` steps (or resume), writing ``last.pt``,
@@ -100,11 +110,7 @@ def fit(cfg, task: Task, out: str | Path, *, info, resume: bool = False, progres
         lr = warmup_cosine_lr(cfg, step)
         for grp in opt.param_groups:
             grp["lr"] = lr
-        loss, parts = task.loss(ddp, task.batch(step, info.rank))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip)
-        opt.step()
+        loss, parts = train_step(task, ddp, opt, task.batch(step, info.rank), clip=cfg.clip)
         seen += cfg.batch * info.world
         lv = float(loss.detach())
         run = lv if run is None else 0.98 * run + 0.02 * lv

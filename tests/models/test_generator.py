@@ -148,6 +148,21 @@ def test_split_stem_matches_the_encoder():
     assert torch.allclose(whole, parts, atol=1e-10)
 
 
+def test_teacher_forcing_encodes_each_live_block_as_encode_does():
+    # training splits the stem as inference does; slow reference: the two channels together
+    model = ProgramGenerator(TINY).eval()  # eval: a batch norm would hide a constant offset
+    b = batch(4)
+    canv, live = teacher_canvases(b, size=16)
+    target = execute(b, size=16).unsqueeze(1).float()
+    seen = []
+    model.encoder.body.register_forward_hook(lambda m, i, o: seen.append(o.flatten(1)))
+    model(target, canv.unsqueeze(2), b, live)
+    bi, ki = live.nonzero(as_tuple=True)
+    ref = model.encode(target[bi], canv[bi, ki].unsqueeze(1).float())
+    assert len(seen) == 2 and seen[0].shape == (int(live.sum()), TINY.feature)
+    assert torch.allclose(seen[0], ref, atol=1e-5)
+
+
 def test_batched_inference_matches_one_shape_at_a_time():
     # shapes finish at different blocks; the batch decodes only the unfinished ones
     torch.manual_seed(0)

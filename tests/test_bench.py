@@ -1,0 +1,21 @@
+import pytest
+
+from img2prog.bench import bench_train
+from img2prog.core.errors import Img2ProgError
+from img2prog.core.precision import ENV
+
+
+@pytest.mark.parametrize("what", ["generator", "executor"])
+def test_bench_train_times_the_default_config(monkeypatch, what):
+    monkeypatch.setenv(ENV, "0")
+    res = bench_train(what=what, steps=2, batch=2)
+    assert res["what"] == what and res["batch"] == 2 and res["bf16"] is False
+    assert len(res["s_per_step_each"]) == 2 and res["s_per_step"] > 0
+    assert res["cpu_hours_per_1000_steps"] == pytest.approx(res["s_per_step"] * res["threads"] / 3.6, abs=1e-3)
+
+
+@pytest.mark.parametrize("kw, msg", [({"what": "sketch"}, "expected generator or executor, got 'sketch'"),
+                                     ({"steps": 0}, "expected at least 1 step, got 0")])
+def test_bench_train_bad_options(kw, msg):
+    with pytest.raises(Img2ProgError, match=msg):
+        bench_train(**kw)
