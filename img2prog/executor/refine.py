@@ -162,6 +162,9 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     * in a translation loop of such parts stepping along that axis, the faces the
       copies turn to each other, or those they turn away, moved by one in every copy
       (a pair of side panels one voxel too thick on their inner faces);
+    * the first copy of a translation loop moved by one along a step axis, the last
+      kept: the body's position ``+-1``, that step ``-+1`` (a leg pair starting one
+      voxel early, its far copy in place);
     * a disc made the square of its arguments or a square the disc, its radius kept or
       moved by one (a circle base of radius 9 drawn as a square one of radius 8).
       Slot -1 of such an edit is the statement ID.
@@ -178,6 +181,7 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
     starts = [(1, _id_mask(tok, C.START_FACES_A1).nonzero()), (2, _id_mask(tok, C.START_FACES_A2).nonzero())]
     panels = _id_mask(tok, C.CENTRED_A1_PANELS).nonzero()
     pairs = _loop_pairs(blocks)
+    firsts = _first_copies(blocks)
 
     def col(n, v):
         return torch.full((n,), v, dtype=torch.long, device=dev)
@@ -208,6 +212,10 @@ def _moves(blocks: torch.Tensor) -> torch.Tensor:
                                     col(n, -1), col(n, 0), col(n, 0)], 1))
             out.append(torch.stack([b, body, col(n, slot), col(n, -d), body, col(n, slot + 3), col(n, d),
                                     loop, col(n, slot + 1), col(n, d)], 1))
+        for axis, b, loop, body in firsts:  # (position + d, step - d)
+            n = len(b)
+            out.append(torch.stack([b, body, col(n, axis), col(n, d), loop, col(n, axis + 1), col(n, -d),
+                                    col(n, -1), col(n, 0), col(n, 0)], 1))
     # a disc written as the square of its arguments or the other way, radius kept or +-1
     # (slot -1 edits the statement ID: its partner is one ID away)
     swap, partner = _swaps(tok)
@@ -253,6 +261,25 @@ def _loop_pairs(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.Ten
             ok = t0 & (t1 if step else True) & _id_mask(ptok, ids) & (blocks[:, :, step, 2 + slot] != 0)
             b, k = ok.nonzero(as_tuple=True)
             out.append((slot, b, kk[0, k] + step, kk[0, k] + pstep[b, k]))
+    return out
+
+
+def _first_copies(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Translation loops (outer or inner) and the part they repeat, for each axis the
+    loop steps along: ``(axis, shape, loop row, body row)`` index lists (rows of the
+    flattened K * 3)."""
+    B, K = blocks.shape[:2]
+    tok = blocks[..., 0]
+    t0, t1 = tok[:, :, 0] == C.ID_TRANSLATE, tok[:, :, 1] == C.ID_TRANSLATE
+    nested = (tok[:, :, 0] == C.ID_TRANSLATE) | (tok[:, :, 0] == C.ID_ROTATE)
+    nested &= (tok[:, :, 1] == C.ID_TRANSLATE) | (tok[:, :, 1] == C.ID_ROTATE)
+    body = 1 + nested.long()  # the Draw's step
+    kk = torch.arange(K, device=blocks.device)[None, :] * C.NUM_STEPS
+    out = []
+    for step, loop in ((0, t0), (1, t1 & nested)):
+        for axis in range(3):
+            b, k = (loop & (blocks[:, :, step, 2 + axis] != 0)).nonzero(as_tuple=True)
+            out.append((axis, b, kk[0, k] + step, kk[0, k] + body[b, k]))
     return out
 
 
@@ -1468,7 +1495,9 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     along a2 where ``i`` ends (a bar across the end of another), ``i`` gives up its a1
     ends ``(s1 + w, r1 - 2 w)`` (or its start alone) to ``j``, which reaches over
     ``i``'s width ``v`` at both of its ends ``(s2 - v, r2 + 2 v)`` (or its start alone);
-    kept when the drawing is the same.
+    kept when the drawing is the same.  The same for ``j`` across ``i``'s a1 end (both
+    end along a1 where the other does): ``i`` gives up that end ``(r1 - w)``.  Tried
+    in that order; the first that draws the same is kept.
 
     Args:
         blocks: (B, K, 3, 8) int64 programs.
@@ -1486,27 +1515,34 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     rows = blocks.view(B, -1, C.ROW_WIDTH)
     corner = _id_mask(rows[..., 0], C.CORNER_CUBOIDS)
     s1, s2, r1, r2 = rows[..., 2], rows[..., 3], rows[..., 5], rows[..., 6]
-    meet = corner[:, :, None] & corner[:, None, :] & (s1[:, :, None] == s1[:, None, :])
-    meet &= s2[:, None, :] == (s2 + r2)[:, :, None]  # (B, i, j): j starts along a2 where i ends
-    b, i, j = meet.nonzero(as_tuple=True)
-    if not len(b):
-        return blocks
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    w, v = r1[b, j], r2[b, i]
-    ok = r1[b, i] > 2 * w
-    b, i, j, w, v = b[ok], i[ok], j[ok], w[ok], v[ok]
-    cands = []
-    for ends in (2, 1):  # both ends, then the start alone
-        c = rows[b].clone()
+    pair = corner[:, :, None] & corner[:, None, :]
+    pair &= s2[:, None, :] == (s2 + r2)[:, :, None]  # (B, i, j): j starts along a2 where i ends
+    cands, own = [], []
+    # j across i's a1 start (i gives up its start, or both ends), or across its a1 end
+    for at_end in (False, True):
+        e1 = s1 + r1 if at_end else s1
+        b, i, j = (pair & (e1[:, :, None] == e1[:, None, :])).nonzero(as_tuple=True)
+        w, v = r1[b, j], r2[b, i]
+        ok = r1[b, i] > (1 if at_end else 2) * w
+        b, i, j, w, v = b[ok], i[ok], j[ok], w[ok], v[ok]
         n = torch.arange(len(b), device=dev)
-        c[n, i, 2] += w
-        c[n, i, 5] -= ends * w
-        c[n, j, 3] -= v
-        c[n, j, 6] += ends * v
-        cands.append(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH))
-    cand, own = torch.stack(cands, 1).flatten(0, 1), b.repeat_interleave(2)
+        both = []
+        for ends in (2, 1):  # j over both its ends, then over its start alone
+            c = rows[b].clone()
+            if at_end:
+                c[n, i, 5] -= w
+            else:
+                c[n, i, 2] += w
+                c[n, i, 5] -= ends * w
+            c[n, j, 3] -= v
+            c[n, j, 6] += ends * v
+            both.append(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH))
+        cands.append(torch.stack(both, 1).flatten(0, 1))
+        own.append(b.repeat_interleave(2))
+    cand, own = torch.cat(cands), torch.cat(own)
     if not len(cand):
         return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
     won, pick = _first_same(cand, own, drawn[own], B, size=size)
     blocks[won] = cand[pick]
     return blocks

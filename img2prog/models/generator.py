@@ -259,6 +259,7 @@ class ProgramGenerator(nn.Module):
         canvas = torch.zeros_like(target)
         margin = target.new_full((B, K), float("inf"))  # how sure each block's first token was
         second = torch.zeros(B, K, dtype=torch.long, device=dev)  # and the runner-up
+        third = torch.zeros_like(second)  # (for the prior's check)
         target_stem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
         h = target.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)
@@ -288,9 +289,9 @@ class ProgramGenerator(nn.Module):
                 logits, state = self._steps(hk, prev_tok, prev_args, state)
                 tok = logits.argmax(-1)
                 if s == 0:
-                    top = logits.float().softmax(-1).topk(2, -1)
+                    top = logits.float().softmax(-1).topk(3, -1)
                     margin[idx, k] = (top.values[:, 0] - top.values[:, 1]).to(margin.dtype)
-                    second[idx, k] = top.indices[:, 1]
+                    second[idx, k], third[idx, k] = top.indices[:, 1], top.indices[:, 2]
                     if force is not None:
                         f = force[idx, k]
                         tok = torch.where(f >= 0, f, tok)
@@ -344,7 +345,8 @@ class ProgramGenerator(nn.Module):
                                              append=append, order=order,
                                              changed=(blocks != searched).flatten(1).any(1))
         if retry and polish and C.PRIOR_RECHECK:
-            blocks = self._reconsider(target, blocks, polish=polish, settled=settle, order=order)
+            blocks = self._reconsider(target, blocks, polish=polish, settled=settle, order=order,
+                                      redecode=(margin, torch.stack([second, third], -1), refine))
         out = {"blocks": blocks}
         if soft:
             out.update(probs=probs, args=raw)
@@ -478,7 +480,8 @@ class ProgramGenerator(nn.Module):
         blocks[won] = alt[first[won]]
         return blocks
 
-    def _reconsider(self, target, blocks, *, polish: int, settled: bool, order: bool = True) -> torch.Tensor:
+    def _reconsider(self, target, blocks, *, polish: int, settled: bool, order: bool = True,
+                    redecode=None) -> torch.Tensor:
         """The prior check of :meth:`infer`: programs (B, K, 3, 8) drawing their target
         exactly whose canonical form (``blocks`` itself when ``settled``) is
         implausible under the template prior are rewritten, in stages, the second
@@ -486,16 +489,20 @@ class ProgramGenerator(nn.Module):
         statement ID changed, its arguments kept or rewritten to draw the same box
         (``_box_swaps``), and each part with a height cut in two at every layer, one
         half with any ID; (2) two parts' IDs changed so; (3) each block dropped, the
-        tilted backs refitted (a back written as pieces) and the rest polished.  Of a
+        tilted backs refitted (a back written as pieces) and the rest polished; (4) with
+        ``redecode`` (``margin`` (B, K) and ``others`` (B, K, R) of the first decoding:
+        how sure each block's first token was and the network's next R choices;
+        ``refine``), new decodings, R per decoded block, its first token forced to
+        one of those, polished (a layer the network wrote as bars).  Of a
         stage's exact programs with a plausible canonical form, the one whose multiset
         of block kinds templates write most often (the first of those) replaces the
-        shape's (settled when ``settled``).  Rewrites, not new
-        decodings: those cost a network pass per block, for nothing more (measured on
-        the held-out shapes the check fixes).  (B, K, 3, 8) -> same."""
+        shape's (settled when ``settled``).  Rewrites first: a decoding costs a network
+        pass per block, and few shapes get this far.  (B, K, 3, 8) -> same."""
         from img2prog.data.prior import load_prior
         from img2prog.executor.refine import (_draws_as, _drops, first_best, nest_shifted_copies,
                                               polish_programs, refit_backs, settle_programs)
         from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
 
         tgt = target[:, 0] > 0.5
         N, dev = tgt.shape[-1], blocks.device
@@ -544,7 +551,23 @@ class ProgramGenerator(nn.Module):
             fixed = polish_programs(goal, refit_backs(goal, dropped), rounds=min(polish, C.PRIOR_DROP_ROUNDS))
             return (settle_programs(fixed, size=N, order=order) if settled else fixed), odd[owner]
 
-        for stage in (rewrites, twice, drops):  # cheap first
+        def decodings(odd):  # a part written as another the network thought second likeliest
+            margin, others, refine = redecode
+            K, R = others.shape[1:]
+            shape, k, r = torch.isfinite(margin[odd])[..., None].expand(-1, -1, R).nonzero(as_tuple=True)
+            shape = odd[shape]
+            force = torch.full((len(shape), K), -1, dtype=torch.long, device=dev)
+            force[torch.arange(len(shape), device=dev), k] = others[shape, k, r]
+            alt = self.infer(target[shape], refine=refine, settle=False, refit=False, sidestep=0,
+                             append=False, force=force)["blocks"]
+            goal = tgt[shape]
+            # polished only where already close, as retries are (most forced tokens lead far off)
+            near = iou_batch(goal, execute(alt, size=N)) >= C.RETRY_MIN_IOU
+            alt, shape = polish_programs(goal[near], alt[near], rounds=polish), shape[near]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), shape
+
+        stages = (rewrites, twice, drops) + ((decodings,) if redecode is not None else ())
+        for stage in stages:  # cheap first
             if not len(odd):
                 break
             alt, shape = stage(odd)

@@ -1,4 +1,5 @@
 """Execution-guided refinement: proposals are kept only when they raise the IoU."""
+import pytest
 import torch
 
 from img2prog.core import constants as C
@@ -946,3 +947,50 @@ def test_diagonal_copies_with_the_other_corners_are_a_grid():
     assert torch.equal(execute(got), execute(b))
     assert torch.equal(got[1], pair)
     assert torch.equal(settle_programs(diagonal[None]), settle_programs(grid[None]))
+
+
+def _text(src: str) -> torch.Tensor:
+    from img2prog.dsl import parse_program, to_blocks
+
+    return torch.from_numpy(to_blocks(parse_program(src)))[None]
+
+
+BAR_FRAME = """
+Draw(Top, Rectangle, P=(-6, -1, 0), G=(3, 9, 10))
+For(2, Translation, u=(0, 0, 15))
+  Draw(Leg, Cuboid, P=(-12, -10, -8), G=(6, 1, 1))
+EndFor
+Draw(HorizontalBar, Cuboid, P=(-13, 7, {s2}), G=(1, 1, {r2}))
+For(2, Translation, u=(0, 0, 15))
+  Draw(HorizontalBar, Cuboid, P=(-13, -10, -8), G=(1, {r1}, 1))
+EndFor
+"""
+
+
+def test_frame_corners_at_the_a1_end_go_to_the_bar_along_a2():
+    # a bar along a2 across the a1 ends of a pair of bars along a1 (stream-6 shape 1418)
+    long_a1, long_a2 = _text(BAR_FRAME.format(s2=-7, r2=14, r1=18)), _text(BAR_FRAME.format(s2=-8, r2=16, r1=17))
+    assert torch.equal(execute(long_a1), execute(long_a2))
+    assert torch.equal(give_corners_to_a2_bars(long_a1), long_a2)
+    assert torch.equal(give_corners_to_a2_bars(long_a2), long_a2)
+    short = _text(BAR_FRAME.format(s2=-7, r2=14, r1=17))  # a1 bars stop short: the drawing would change
+    assert torch.equal(give_corners_to_a2_bars(short), short)
+
+
+LEG_GRID = """
+Draw(Top, Square, P=(-7, -1, 0), G=(2, 6))
+For(2, Translation, u=(0, {u1}, 0))
+  For(2, Translation, u=(0, 0, 6))
+    Draw(Leg, Cuboid, P=(-12, {s1}, -4), G=(5, 1, 2))
+  EndFor
+EndFor
+"""
+
+
+@pytest.mark.parametrize("s1, u1", [(-7, 10), (-5, 8)])
+def test_polish_moves_the_first_copy_of_a_loop(s1, u1):
+    # the front legs one voxel early (or late), the back ones right: the position and the
+    # step move together (stream-6 shape 1642); either alone leaves two legs wrong
+    truth, off = _text(LEG_GRID.format(s1=-6, u1=9)), _text(LEG_GRID.format(s1=s1, u1=u1))
+    target = execute(truth)
+    assert torch.equal(polish_programs(target, off, rounds=1), truth)
