@@ -1,11 +1,11 @@
 """bf16 autocast where the hardware runs it fast, fp32 elsewhere.
 
 On CPUs oneDNN has fast bf16 kernels from AVX-512 on (native with AVX512-BF16 or AMX);
-on an AVX2 CPU bf16 convolutions fall back to slow reference code.  Measured on an AVX2 AMD EPYC (torch 2.13, one thread,
-``img2prog bench train-generator|train-executor``): a training step takes 14.0 s
-(generator) and 15.1 s (executor) in bf16 autocast, 0.84 s and 0.94 s in fp32.  So
-every network of the project asks :func:`autocast` instead of opening a bf16
-autocast itself.  ``IMG2PROG_BF16=1`` / ``=0`` forces the choice (for comparisons).
+on an AVX2 CPU bf16 convolutions fall back to slow reference code.  Measured on an
+AVX2 AMD EPYC (torch 2.13, one thread, ``img2prog bench train-generator|train-executor``):
+a training step takes 14.0 s (generator) and 15.1 s (executor) in bf16 autocast, 0.84 s
+and 0.94 s in fp32.  So every network of the project asks :func:`autocast` instead of
+opening a bf16 autocast itself.  ``IMG2PROG_BF16=1`` / ``=0`` forces the choice (for comparisons).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ ENV = "IMG2PROG_BF16"
 
 
 @functools.lru_cache(maxsize=None)
-def _device_bf16(kind: str, index: int | None) -> bool:
+def _device_bf16(kind: str) -> bool:
     import torch
 
     if kind == "cuda":
@@ -43,7 +43,7 @@ def bf16_fast(device) -> bool:
 
         raise Img2ProgError(f"{ENV}={forced!r}: expected 0 or 1")
     d = torch.device(device)
-    return _device_bf16(d.type, d.index)
+    return _device_bf16(d.type)
 
 
 def autocast(device, *, enabled: bool = True):

@@ -271,8 +271,8 @@ def _first_copies(blocks: torch.Tensor) -> list[tuple[int, torch.Tensor, torch.T
     B, K = blocks.shape[:2]
     tok = blocks[..., 0]
     t0, t1 = tok[:, :, 0] == C.ID_TRANSLATE, tok[:, :, 1] == C.ID_TRANSLATE
-    nested = (tok[:, :, 0] == C.ID_TRANSLATE) | (tok[:, :, 0] == C.ID_ROTATE)
-    nested &= (tok[:, :, 1] == C.ID_TRANSLATE) | (tok[:, :, 1] == C.ID_ROTATE)
+    loops = (C.ID_TRANSLATE, C.ID_ROTATE)
+    nested = _id_mask(tok[:, :, 0], loops) & _id_mask(tok[:, :, 1], loops)
     body = 1 + nested.long()  # the Draw's step
     kk = torch.arange(K, device=blocks.device)[None, :] * C.NUM_STEPS
     out = []
