@@ -31,7 +31,9 @@ class GeneratorTrainConfig(TrainConfig):
 
     def __post_init__(self):
         if self.labels not in ("raw", "canonical"):
-            raise ValueError(f"labels: expected 'raw' or 'canonical', got {self.labels!r}")
+            from img2prog.core.errors import Img2ProgError
+
+            raise Img2ProgError(f"labels: expected 'raw' or 'canonical', got {self.labels!r}")
 
 
 PRESETS = {

@@ -119,6 +119,23 @@ def test_ddp_two_processes(tmp_path, free_port):
     assert load_checkpoint(tmp_path / "last.pt")["step"] == 2
 
 
+@pytest.mark.parametrize("labels", ["raw", "canonical"])
+def test_training_batches_carry_the_chosen_labels(labels):
+    import dataclasses
+
+    from img2prog.training.generator import GeneratorTrainConfig, _GeneratorTask
+
+    cfg = dataclasses.replace(PRESETS["tiny"], labels=labels)
+    blocks = _GeneratorTask(cfg, torch.device("cpu")).batch(3, 0)[0]
+    want, _ = sample_blocks(cfg.categories, cfg.batch, [cfg.seed, 0, 3], settle=labels == "canonical")
+    assert torch.equal(blocks, torch.from_numpy(want))
+    other, _ = sample_blocks(cfg.categories, cfg.batch, [cfg.seed, 0, 3], settle=labels != "canonical")
+    assert not torch.equal(blocks, torch.from_numpy(other))  # the two label kinds differ here
+    assert PRESETS["default"].labels == "raw" and PRESETS["canonical"].labels == "canonical"
+    with pytest.raises(ValueError, match="labels: expected 'raw' or 'canonical', got 'sorted'"):
+        GeneratorTrainConfig(labels="sorted")
+
+
 def test_warm_start_takes_the_weights_that_fit(tmp_path):
     import dataclasses
 
