@@ -68,14 +68,20 @@ def infer_batches(model, batches, *, workers: int = 1, **search):
         for x in batches:
             yield model.infer(x.to(dev).float(), **search)["blocks"]
         return
+    with _worker_pool(model, workers, search) as pool:
+        for blocks in pool.imap(_infer_task, (x.cpu() for x in batches), chunksize=1):
+            yield blocks
+
+
+def _worker_pool(model, workers: int, search: dict):
+    """A ``spawn`` pool of ``workers`` processes, each with a copy of ``model`` and its
+    share of torch's threads, inferring with ``search`` (:func:`_infer_task`)."""
     import multiprocessing as mp
 
     threads = max(1, torch.get_num_threads() // workers)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    with mp.get_context("spawn").Pool(workers, initializer=_init_infer_worker,
-                                      initargs=(model.cfg, state, threads, search)) as pool:
-        for blocks in pool.imap(_infer_task, (x.cpu() for x in batches), chunksize=1):
-            yield blocks
+    return mp.get_context("spawn").Pool(workers, initializer=_init_infer_worker,
+                                        initargs=(model.cfg, state, threads, search))
 
 
 def pool_size(workers: int, batches: int) -> int:
@@ -229,7 +235,6 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     ``retry`` and ``settle`` included) over ``count`` template shapes in batches of
     ``batch``, spread over ``workers`` processes as in :func:`infer_batches` (their
     start-up and one warm-up batch each not timed)."""
-    import threading
     import time
 
     from img2prog.data.programs import sample_blocks
@@ -238,33 +243,25 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     device = torch.device(device or "cpu")
     model = load_generator(weights, device=device)
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
-    x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1)
+    x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
     workers = workers if device.type == "cpu" else 1
-    warm = workers
-    timed = threading.Event()
+    search = dict(refine=refine, polish=polish, retry=retry, settle=settle)
+    warm, timed = [x[:batch]] * workers, [x[s:s + batch] for s in range(0, count, batch)]
 
-    def feed():
-        for _ in range(warm):
-            yield x[:batch]
-        timed.wait()  # the pool's feeder thread holds the timed batches back until the clock runs
-        for s in range(0, count, batch):
-            yield x[s:s + batch]
-
-    threads = torch.get_num_threads()
-    out = infer_batches(model, feed(), workers=workers, refine=refine, polish=polish, retry=retry, settle=settle)
-    try:
-        for _ in range(warm):
-            next(out)
+    def clock(run) -> float:  # seconds of the timed batches, after one warm-up batch per worker
+        run(warm)
         t0 = time.perf_counter()
-        timed.set()
-        for _ in out:
-            pass
+        run(timed)
         if device.type == "cuda":
             torch.cuda.synchronize()
-        dt = time.perf_counter() - t0
-    finally:
-        timed.set()
-        out.close()
+        return time.perf_counter() - t0
+
+    threads = torch.get_num_threads()
+    if workers == 1:
+        dt = clock(lambda xs: [model.infer(b, **search) for b in xs])
+    else:  # the pool is idle between warm-up and clock: no timed batch starts early
+        with _worker_pool(model, workers, search) as pool:
+            dt = clock(lambda xs: [r.get() for r in [pool.apply_async(_infer_task, (b,)) for b in xs]])
     return {"batch": batch, "refine": refine, "polish": polish, "retry": retry, "settle": settle, "shapes": count,
             "ms_per_shape": round(1000 * dt / count, 3), "device": str(device), "workers": workers,
             "threads": max(1, threads // workers), "load_average": round(os.getloadavg()[0], 2)}

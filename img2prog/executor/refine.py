@@ -43,8 +43,9 @@ def _id_mask(tokens: torch.Tensor, ids) -> torch.Tensor:
 def _draws_as(programs: torch.Tensor, drawn: torch.Tensor, *, size: int) -> torch.Tensor:
     """(M, K, 3, 8) programs, (M, N, N, N) drawings -> (M,) bool: each program draws its one."""
     from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import same_grids
 
-    return (execute(programs, size=size) == drawn).flatten(1).all(1)
+    return same_grids(execute(programs, size=size), drawn)
 
 
 def _first_same(cand: torch.Tensor, owner: torch.Tensor, drawn: torch.Tensor, groups: int, *,

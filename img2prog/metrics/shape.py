@@ -113,6 +113,21 @@ def count_true(mask):
     return ((words[..., None] >> shifts) & 255).sum((1, 2))
 
 
+def same_grids(a, b):
+    """(B, ...) and (B, ...) bool tensors -> (B,) bool: whether row i of ``a`` equals
+    row i of ``b`` entry for entry.  Compared eight bytes at a time as int64 words
+    where the rows' sizes allow (a bool compare and its ``all`` cost as much as
+    drawing the grids)."""
+    import torch
+
+    if a.shape != b.shape:
+        raise ValueError(f"same_grids: expected equal shapes, got {tuple(a.shape)} and {tuple(b.shape)}")
+    x, y = a.flatten(1), b.flatten(1)
+    if x.shape[1] % 8 == 0 and x.dtype == y.dtype == torch.bool:
+        x, y = x.contiguous().view(torch.int64), y.contiguous().view(torch.int64)
+    return (x == y).all(1)
+
+
 _BIT_COUNTS: dict = {}  # device -> (256,) uint8 set bits of each byte
 
 

@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from img2prog.core import constants as C
+from img2prog.core.errors import ShapeError
 from img2prog.dsl.encoding import arg_mask
 
 
@@ -50,6 +51,41 @@ class GeneratorConfig:
         return cls(**d)
 
 
+class CoordConv3d(nn.Conv3d):
+    """A convolution over ``(B, C, n, n, n)`` joined by 3 coordinate channels (each
+    axis from -1 to 1; the last 3 input channels of the weight).  A convolution is
+    linear, so the coordinates' term is the same for every sample: it is added once
+    instead of concatenating ``(B, 3, n, n, n)`` (measured: the concatenation and its
+    wider convolution cost a third of the encoder's head on a CPU)."""
+
+    def __init__(self, cin: int, cout: int, kernel: int, stride: int, padding: int, *, size: int):
+        super().__init__(cin + 3, cout, kernel, stride, padding)
+        lin = torch.linspace(-1, 1, size)
+        coords = torch.stack(torch.meshgrid(lin, lin, lin, indexing="ij"))  # (3, n, n, n)
+        self.register_buffer("coords", coords[None], persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c, cl = x.shape[1], torch.channels_last_3d
+        if c + 3 != self.in_channels or x.shape[2:] != self.coords.shape[2:]:
+            raise ShapeError(f"CoordConv3d: expected (B, {self.in_channels - 3}, {tuple(self.coords.shape[2:])}), "
+                             f"got {tuple(x.shape)}")
+        w = self.weight
+        out = F.conv3d(x, w[:, :c].contiguous(memory_format=cl), self.bias, self.stride, self.padding)
+        return out + F.conv3d(self.coords.to(x.dtype), w[:, c:], None, self.stride, self.padding)
+
+
+class WholeConv3d(nn.Conv3d):
+    """A convolution whose kernel covers its whole input, ``(B, C, k, k, k) -> (B, F,
+    1, 1, 1)``, computed as the matrix product it is (measured: 3-4x faster than the
+    convolution on a CPU)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[1:] != (self.in_channels, *self.kernel_size):
+            raise ShapeError(f"WholeConv3d: expected (B, {self.in_channels}, {tuple(self.kernel_size)}), "
+                             f"got {tuple(x.shape)}")
+        return F.linear(x.flatten(1), self.weight.flatten(1), self.bias)[..., None, None, None]
+
+
 class VoxelEncoder(nn.Module):
     """(B, C_in, N, N, N) -> (B, F).  Strided early so 32^3 stays cheap on a CPU;
     coordinate channels join at N/2 so that positions are easy to read off."""
@@ -59,21 +95,16 @@ class VoxelEncoder(nn.Module):
         c1, c2, c3 = channels
         self.stem = nn.Sequential(nn.Conv3d(cin, c1, 4, 2, 1), nn.BatchNorm3d(c1), nn.ReLU(inplace=True))
         self.body = nn.Sequential(
-            nn.Conv3d(c1 + 3, c2, 3, 2, 1), nn.BatchNorm3d(c2), nn.ReLU(inplace=True),
+            CoordConv3d(c1, c2, 3, 2, 1, size=grid // 2), nn.BatchNorm3d(c2), nn.ReLU(inplace=True),
             nn.Conv3d(c2, c3, 3, 2, 1), nn.BatchNorm3d(c3), nn.ReLU(inplace=True),
-            nn.Conv3d(c3, feature, grid // 8), nn.ReLU(inplace=True),
+            WholeConv3d(c3, feature, grid // 8), nn.ReLU(inplace=True),
         )
-        half = grid // 2
-        lin = torch.linspace(-1, 1, half)
-        coords = torch.stack(torch.meshgrid(lin, lin, lin, indexing="ij"))  # (3, N/2, N/2, N/2)
-        self.register_buffer("coords", coords[None], persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.stem(x))
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
         """Stem output (B, c1, N/2, N/2, N/2) -> (B, F)."""
-        h = torch.cat([h, self.coords.to(h.dtype).expand(h.shape[0], -1, -1, -1, -1)], 1)
         return self.body(h).flatten(1)
 
     def stem_conv(self, x: torch.Tensor, first: int, last: int, *, bias: bool) -> torch.Tensor:
@@ -326,7 +357,8 @@ class ProgramGenerator(nn.Module):
             if bool(done.all()):
                 break
             go = (~done).nonzero(as_tuple=True)[0]
-            canvas[go] = execute(blocks[go, : k + 1], size=N).unsqueeze(1).to(target.dtype)
+            # a program draws the union of its blocks: the canvas gains block k's drawing
+            canvas[go] = canvas[go].maximum(execute(blocks[go, k : k + 1], size=N).unsqueeze(1).to(target.dtype))
         blocks = _mask_unused(blocks)
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
@@ -506,7 +538,7 @@ class ProgramGenerator(nn.Module):
 
         tgt = target[:, 0] > 0.5
         N, dev = tgt.shape[-1], blocks.device
-        exact = (execute(blocks, size=N) == tgt).flatten(1).all(1)
+        exact = _draws_as(blocks, tgt, size=N)
         odd = exact & (exact_share(blocks, tgt, settled=settled, drawn_exact=exact) == 0)
         odd = odd.nonzero(as_tuple=True)[0]
         blocks = blocks.clone()
@@ -747,9 +779,10 @@ def exact_share(programs: torch.Tensor, target: torch.Tensor, *, settled: bool =
     from img2prog.data.prior import load_prior
     from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import same_grids
 
     N = target.shape[-1]
-    ok = (execute(programs, size=N) == target).flatten(1).all(1) if drawn_exact is None else drawn_exact
+    ok = same_grids(execute(programs, size=N), target) if drawn_exact is None else drawn_exact
     out = torch.zeros(len(programs), device=programs.device)
     if bool(ok.any()):
         canon = programs[ok] if settled else settle_programs(programs[ok], size=N)

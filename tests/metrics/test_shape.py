@@ -224,3 +224,22 @@ def test_count_bits_counts_the_bits_of_packed_masks():
         packed = _pack(m, torch.uint8)
         assert torch.equal(count_bits(packed), count_true(m))
         assert count_bits(packed)[0] == n ** 3 and count_bits(packed)[1] == 0
+
+
+def test_same_grids_matches_a_voxel_by_voxel_compare():
+    import torch
+
+    from img2prog.metrics.shape import same_grids
+
+    g = torch.Generator().manual_seed(2)
+    for n in (32, 16, 5):  # 5^3 bytes: not whole words
+        a = torch.rand(6, n, n, n, generator=g) > 0.5
+        b = a.clone()
+        b[1, 0, 0, 0] ^= True
+        b[4, n - 1, n - 1, n - 1] ^= True  # the last byte of a row
+        slow = torch.tensor([bool((x == y).all()) for x, y in zip(a, b)])
+        assert torch.equal(same_grids(a, b), slow) and slow.tolist() == [True, False, True, True, False, True]
+        assert torch.equal(same_grids(a.float(), b.float()), slow)
+    assert same_grids(torch.zeros(0, 4, 4, 4, dtype=torch.bool), torch.zeros(0, 4, 4, 4, dtype=torch.bool)).shape == (0,)
+    with pytest.raises(ValueError, match=r"expected equal shapes, got \(2, 4\) and \(2, 5\)"):
+        same_grids(torch.zeros(2, 4, dtype=torch.bool), torch.zeros(2, 5, dtype=torch.bool))

@@ -237,3 +237,28 @@ def test_extend_keeps_the_given_blocks_and_draws_one_more():
     base = model.infer(target, polish=2, append=False, settle=False)["blocks"]
     more = model.infer(target, polish=2, append=True, settle=False)["blocks"]
     assert bool((whole(more) >= whole(base) - 1e-6).all())
+
+
+@pytest.mark.parametrize("B", [1, 3])
+def test_encoder_head_layers_equal_the_convolutions_they_stand_for(B):
+    # slow reference: the coordinates concatenated as channels; the last convolution as one
+    from img2prog.models.generator import CoordConv3d, WholeConv3d
+
+    torch.manual_seed(0)
+    coord = CoordConv3d(4, 6, 3, 2, 1, size=8).double()
+    x = torch.randn(B, 4, 8, 8, 8, dtype=torch.float64, requires_grad=True)
+    joined = torch.cat([x, coord.coords.expand(B, -1, -1, -1, -1)], 1)
+    ref = torch.nn.functional.conv3d(joined, coord.weight, coord.bias, 2, 1)
+    assert coord.coords[0, 0, 0, 0, 0] == -1 and coord.coords[0, 2, 0, 0, -1] == 1
+    torch.testing.assert_close(coord(x), ref, rtol=0, atol=1e-12)
+    whole = WholeConv3d(6, 5, 4).double()
+    y = torch.randn(B, 6, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    out = whole(y)
+    assert out.shape == (B, 5, 1, 1, 1)
+    torch.testing.assert_close(out, torch.nn.functional.conv3d(y, whole.weight, whole.bias), rtol=0, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda a, b: (coord(a), whole(b)), (x[:1], y[:1]))
+    assert not [k for k in coord.state_dict() if "coords" in k]  # shipped weights carry no buffer
+    with pytest.raises(ShapeError, match=r"CoordConv3d: expected \(B, 4, \(8, 8, 8\)\), got \(1, 5, 8, 8, 8\)"):
+        coord(torch.zeros(1, 5, 8, 8, 8, dtype=torch.float64))
+    with pytest.raises(ShapeError, match=r"WholeConv3d: expected \(B, 6, \(4, 4, 4\)\), got \(1, 6, 4, 4, 2\)"):
+        whole(torch.zeros(1, 6, 4, 4, 2, dtype=torch.float64))
