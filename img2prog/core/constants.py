@@ -181,6 +181,13 @@ THICK_BAR: int = 3
 """A horizontal bar this many voxels thick is written as a sideboard where one draws the
 same: the templates draw bars 1-2 voxels thick and sideboards 3 or more (an arm panel a
 network writes as a bar)."""
+BASE_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_BASE_CIRCLE, ID_SUPPORT_CUBOID: ID_BASE_SQUARE}
+"""Each support and the base of the same arguments (the same drawing)."""
+THIN_SUPPORT: int = 2
+"""A support this many voxels thick or less, standing lowest in a program with no base,
+is written as the base of its footprint (:data:`BASE_OF_SUPPORT`): of 20,000 chair
+labels, 200 have a 1-2 voxel disc alone under the seat written as a base, 1 as a support,
+and no input tells them apart."""
 SQUARE_OF_RECTANGLE = {ID_TOP_RECTANGLE: ID_TOP_SQUARE}
 """A centred rectangle and the square of its shorter radius (arguments ``h, a1, a2, t, r``)."""
 ROTATABLE = frozenset({ID_BASE_LINE, ID_LINE})

@@ -22,8 +22,8 @@ The steps, in the order inference runs them:
 * :func:`settle_programs`: of the programs drawing the same voxels, one canonical
   program, the form template labels are given: blocks sorted, hidden blocks dropped,
   hidden faces moved to where parts meet, the face two parts of one footprint share
-  lowered, parts that draw as one merged, thick bars written as sideboards, rotations
-  started at their least angle.
+  lowered, parts that draw as one merged, thick bars written as sideboards, thin
+  supports on the floor written as bases, rotations started at their least angle.
   The drawing never changes.
 """
 from __future__ import annotations
@@ -1904,6 +1904,39 @@ def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                           drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a support drawn alone (not in a loop), :data:`C.THIN_SUPPORT` voxels thick
+    or less, whose bottom is the program's lowest, as the base of the same arguments
+    (:data:`C.BASE_OF_SUPPORT`) where the program has no base: a disc on the floor under
+    a seat, which templates write as a base.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B, K = blocks.shape[:2]
+    blocks = blocks.clone()
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    ids = rows[..., 0]
+    floor = torch.where(_id_mask(ids, C.VERTICAL_EXTENTS), rows[..., 1], C.ARG_MAX + 1).amin(1, keepdim=True)
+    no_base = ~_id_mask(ids, {*C.BASE_OF_SUPPORT.values(), C.ID_BASE_LINE}).any(1, keepdim=True)
+    alone = (torch.arange(rows.shape[1], device=blocks.device) % C.NUM_STEPS == 0)[None]  # a block's first row
+    thin = _id_mask(ids, C.BASE_OF_SUPPORT) & (rows[..., 4] <= C.THIN_SUPPORT) & (rows[..., 1] == floor)
+    b, r = (thin & no_base & alone).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
+    for old, new in C.BASE_OF_SUPPORT.items():
+        table[old] = new
+    cand = rows[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, r, 0] = table[cand[n, r, 0]]
+    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    blocks[won] = cand[pick]
+    return blocks
+
+
+@torch.no_grad()
 def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                        drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Make translation loops one copy shorter while the drawing stays the same: a
@@ -2085,6 +2118,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
+    :func:`thin_supports_as_bases`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
     :func:`start_rotations_first`, and with ``order``,
@@ -2119,6 +2153,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = stand_legs_on_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
+        b = thin_supports_as_bases(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(stack_ids_upward(order_nested_steps(unwrap_single_loops(b))), size=size)

@@ -11,7 +11,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
-                                      grid_diagonal_copies)
+                                      grid_diagonal_copies, thin_supports_as_bases)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -994,3 +994,29 @@ def test_polish_moves_the_first_copy_of_a_loop(s1, u1):
     truth, off = _text(LEG_GRID.format(s1=-6, u1=9)), _text(LEG_GRID.format(s1=s1, u1=u1))
     target = execute(truth)
     assert torch.equal(polish_programs(target, off, rounds=1), truth)
+
+
+CLUB = """
+Draw(Top, Square, P=(-10, 0, 0), G=(7, 10))
+Draw({part}, P=(-11, 0, 0), G=({t}, 10))
+For(2, Translation, u=(0, 0, 16))
+  Draw(Sideboard, Cuboid, P=(-11, 0, -10), G=(16, 10, 4))
+EndFor
+"""
+
+
+def test_thin_supports_on_the_floor_are_written_as_bases():
+    # stream-7 shape 547: a club chair's base disc under the seat, decoded as a support
+    support, base = _text(CLUB.format(part="Support, Cylinder", t=1)), _text(CLUB.format(part="Base, Circle", t=1))
+    assert torch.equal(execute(support), execute(base))
+    assert torch.equal(thin_supports_as_bases(support), base) and torch.equal(thin_supports_as_bases(base), base)
+    assert torch.equal(settle_programs(support), settle_programs(base))
+    cuboid = _text(CLUB.format(part="Support, Cuboid", t=2))
+    assert torch.equal(thin_supports_as_bases(cuboid), _text(CLUB.format(part="Base, Square", t=2)))
+    # a post 3 voxels tall, a support above the floor, one beside a base: supports still
+    post = _text(CLUB.format(part="Support, Cylinder", t=3))
+    raised = _text(CLUB.format(part="Support, Cylinder", t=1).replace("P=(-11, 0, 0)", "P=(-10, 0, 0)", 1)
+                   .replace("Draw(Top, Square, P=(-10, 0, 0), G=(7, 10))", "Draw(Top, Square, P=(-9, 0, 0), G=(6, 10))"))
+    based = _text(CLUB.format(part="Support, Cylinder", t=1) + "Draw(Base, Line, P=(-11, 0, 0), G=(1, 4, 0))\n")
+    for keep in (post, raised, based):
+        assert torch.equal(thin_supports_as_bases(keep), keep)
