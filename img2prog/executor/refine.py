@@ -23,7 +23,8 @@ The steps, in the order inference runs them:
   program, the form template labels are given: blocks sorted, hidden blocks dropped,
   hidden faces moved to where parts meet, the face two parts of one footprint share
   lowered, parts that draw as one merged, thick bars written as sideboards, thin
-  supports on the floor written as bases, rotations started at their least angle.
+  supports on the floor written as bases, a support run up through a seat split at the
+  arm panels beside it, rotations started at their least angle.
   The drawing never changes.
 """
 from __future__ import annotations
@@ -1904,6 +1905,51 @@ def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                            drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Split a thick centred square (a top square or a support cuboid, drawn alone)
+    beside which a pair of arm panels (a sideboard in a loop of two copies along a2,
+    mirrored about the square's centre) starts inside its height and sticks out past
+    its a2 sides: below the panels' bottom it is the support, beside them the seat, a
+    top rectangle as wide in a2 as the panels' outer faces, and the panels start on
+    the seat -- where the drawing stays.  Templates build a club chair so (a seat wider
+    than its support, arm panels from the seat up, once :func:`raise_hidden_bottoms`
+    has run); a generator may write the support up through the seat and the panels
+    down beside it.  Needs a vacant block.  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
+    B = blocks.shape[0]
+    blocks = blocks.clone()
+    head, body = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8) each
+    square = _id_mask(head[..., 0], {C.ID_TOP_SQUARE, C.ID_SUPPORT_CUBOID})
+    pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
+            & (head[..., 4] > 0) & (body[..., 0] == C.ID_SIDEBOARD) & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    room = (head[..., 0] == C.ID_VACANT).any(1)
+    b, i, j = (square[:, :, None] & pair[:, None, :] & room[:, None, None]).nonzero(as_tuple=True)
+    sq, arm, step = head[b, i], body[b, j], head[b, j, 4]
+    top, outer = sq[:, 1] + sq[:, 4], sq[:, 3] - arm[:, 3]  # the panels' outer a2 faces, about the centre
+    ok = ((sq[:, 1] < arm[:, 1]) & (arm[:, 1] < top) & (arm[:, 1] + arm[:, 4] > top) & (outer > sq[:, 5])
+          & (arm[:, 3] + step + arm[:, 6] - sq[:, 3] == outer)  # mirrored
+          & (arm[:, 3] + arm[:, 6] >= sq[:, 3] - sq[:, 5]))  # reaching the square's side
+    b, i, j, sq, arm, top, outer = (x[ok] for x in (b, i, j, sq, arm, top, outer))
+    if not len(b):
+        return blocks
+    low, seat, raised = sq.clone(), sq.clone(), arm.clone()
+    low[:, 0], low[:, 4] = C.ID_SUPPORT_CUBOID, arm[:, 1] - sq[:, 1]
+    seat[:, 0], seat[:, 1], seat[:, 4], seat[:, 6] = C.ID_TOP_RECTANGLE, arm[:, 1], top - arm[:, 1], outer
+    raised[:, 1], raised[:, 4] = top, arm[:, 1] + arm[:, 4] - top
+    cand = blocks[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, i, 0] = low
+    cand[n, (cand[:, :, 0, 0] == C.ID_VACANT).long().argmax(1), 0] = seat  # the first vacant block
+    cand[n, j, 1] = raised
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    blocks[won] = cand[pick]
+    return blocks
+
+
+@torch.no_grad()
 def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                            drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a support drawn alone (not in a loop), :data:`C.THIN_SUPPORT` voxels thick
@@ -2113,7 +2159,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     no input could tell them apart.  :func:`drop_hidden_blocks`, :func:`straighten_steps`,
     :func:`grid_diagonal_copies`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
-    :func:`square_hidden_rectangles`, :func:`retract_hidden_ends`,
+    :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
@@ -2142,6 +2188,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         # after bottoms rise: panels starting inside a seat stand on it, and a seat's
         # sides are square only where what stands beside it hides them
         b = square_hidden_rectangles(b, size=size, drawn=d)
+        b = seats_beside_arm_panels(b, size=size, drawn=d)
         b = retract_hidden_ends(b, size=size, drawn=d)
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)

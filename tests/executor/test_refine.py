@@ -11,7 +11,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
-                                      grid_diagonal_copies, thin_supports_as_bases)
+                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -1020,3 +1020,32 @@ def test_thin_supports_on_the_floor_are_written_as_bases():
     based = _text(CLUB.format(part="Support, Cylinder", t=1) + "Draw(Base, Line, P=(-11, 0, 0), G=(1, 4, 0))\n")
     for keep in (post, raised, based):
         assert torch.equal(thin_supports_as_bases(keep), keep)
+
+
+CLUB_ARMS = """
+{seat}
+Draw(Base, Circle, P=(-12, 0, 0), G=(2, 6))
+For(2, Translation, u=(0, 0, 10))
+  Draw(Sideboard, Cuboid, P=({h}, {a1}, -7), G=({t}, {r1}, 4))
+EndFor
+Draw(Back, Cuboid, P=(-4, 3, -7), G=(16, 3, 14, 0))
+"""
+
+
+def test_a_support_written_through_the_seat_is_split_at_the_arm_panels():
+    # stream-9 shape 3387: the label's seat (wider than the support) with arm panels on
+    # it, decoded as the support running up through the seat and the panels down beside it
+    label = _text(CLUB_ARMS.format(seat="Draw(Top, Rectangle, P=(-8, 0, 0), G=(4, 6, 7))\n"
+                                        "Draw(Support, Cuboid, P=(-10, 0, 0), G=(2, 6))", h=-4, a1=-1, t=6, r1=5))
+    decoded = _text(CLUB_ARMS.format(seat="Draw(Support, Cuboid, P=(-10, 0, 0), G=(6, 6))", h=-8, a1=0, t=10, r1=6))
+    assert torch.equal(execute(decoded), execute(label))
+    split = seats_beside_arm_panels(decoded)
+    want = _text(CLUB_ARMS.format(seat="Draw(Support, Cuboid, P=(-10, 0, 0), G=(2, 6))", h=-4, a1=0, t=6, r1=6))
+    want[0, 4, 0] = torch.tensor([C.ID_TOP_RECTANGLE, -8, 0, 0, 4, 6, 7, 0])  # the seat, in the first vacant block
+    assert torch.equal(split, want) and torch.equal(execute(split), execute(label))
+    assert torch.equal(settle_programs(decoded), settle_programs(label))
+    # the label stays; so do panels inside the square's sides and panels starting on its top
+    inside = _text(CLUB_ARMS.format(seat="Draw(Top, Square, P=(-10, 0, 0), G=(6, 7))", h=-8, a1=0, t=10, r1=6))
+    on_top = _text(CLUB_ARMS.format(seat="Draw(Support, Cuboid, P=(-10, 0, 0), G=(6, 6))", h=-4, a1=0, t=6, r1=6))
+    for keep in (label, inside, on_top):
+        assert torch.equal(seats_beside_arm_panels(keep), keep)
