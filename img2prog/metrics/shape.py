@@ -121,7 +121,7 @@ def same_grids(a, b):
     import torch
 
     if a.shape != b.shape:
-        raise ValueError(f"same_grids: expected equal shapes, got {tuple(a.shape)} and {tuple(b.shape)}")
+        raise ShapeError(f"same_grids: expected equal shapes, got {tuple(a.shape)} and {tuple(b.shape)}")
     x, y = a.flatten(1), b.flatten(1)
     if x.shape[1] % 8 == 0 and x.dtype == y.dtype == torch.bool:
         x, y = x.contiguous().view(torch.int64), y.contiguous().view(torch.int64)

@@ -241,5 +241,7 @@ def test_same_grids_matches_a_voxel_by_voxel_compare():
         assert torch.equal(same_grids(a, b), slow) and slow.tolist() == [True, False, True, True, False, True]
         assert torch.equal(same_grids(a.float(), b.float()), slow)
     assert same_grids(torch.zeros(0, 4, 4, 4, dtype=torch.bool), torch.zeros(0, 4, 4, 4, dtype=torch.bool)).shape == (0,)
-    with pytest.raises(ValueError, match=r"expected equal shapes, got \(2, 4\) and \(2, 5\)"):
+    from img2prog.core.errors import ShapeError
+
+    with pytest.raises(ShapeError, match=r"expected equal shapes, got \(2, 4\) and \(2, 5\)"):
         same_grids(torch.zeros(2, 4, dtype=torch.bool), torch.zeros(2, 5, dtype=torch.bool))
