@@ -183,8 +183,6 @@ same: the templates draw bars 1-2 voxels thick and sideboards 3 or more (an arm 
 network writes as a bar)."""
 BASE_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_BASE_CIRCLE, ID_SUPPORT_CUBOID: ID_BASE_SQUARE}
 """Each support and the base of the same arguments (the same drawing)."""
-TOP_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_TOP_CIRCLE, ID_SUPPORT_CUBOID: ID_TOP_SQUARE}
-"""Each support and the top of the same arguments (the same drawing)."""
 THIN_SUPPORT: int = 2
 """A support this many voxels thick or less, standing lowest in a program with no base,
 is written as the base of its footprint (:data:`BASE_OF_SUPPORT`): of 20,000 chair

@@ -24,8 +24,7 @@ The steps, in the order inference runs them:
   hidden faces moved to where parts meet, the face two parts of one footprint share
   lowered, parts that draw as one merged, thick bars written as sideboards, thin
   supports on the floor written as bases, a support run up through a seat split at the
-  arm panels beside it, the one support of a program with no top written as the top,
-  rotations started at their least angle.
+  arm panels beside it, rotations started at their least angle.
   The drawing never changes.
 """
 from __future__ import annotations
@@ -1951,38 +1950,6 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
-def supports_as_tops(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
-                     drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Write the one support drawn alone in a program with no top as the top of the same
-    arguments (:data:`C.TOP_OF_SUPPORT`): a seat and its support of one footprint drawn
-    as one part, which templates write as a top (:func:`merge_stacked_parts` keeps the
-    lower statement ID).  (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
-    B, K = blocks.shape[:2]
-    blocks = blocks.clone()
-    rows = blocks.view(B, -1, C.ROW_WIDTH)
-    ids = rows[..., 0]
-    alone = (torch.arange(rows.shape[1], device=blocks.device) % C.NUM_STEPS == 0)[None]  # a block's first row
-    sup = _id_mask(ids, C.TOP_OF_SUPPORT)
-    one = (sup.sum(1, keepdim=True) == 1) & ~_id_mask(ids, {C.ID_TOP_RECTANGLE, C.ID_TOP_SQUARE, C.ID_TOP_CIRCLE}).any(1, keepdim=True)
-    b, r = (sup & alone & one).nonzero(as_tuple=True)
-    if not len(b):
-        return blocks
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
-    for old, new in C.TOP_OF_SUPPORT.items():
-        table[old] = new
-    cand = rows[b].clone()
-    n = torch.arange(len(b), device=blocks.device)
-    cand[n, r, 0] = table[cand[n, r, 0]]
-    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    blocks[won] = cand[pick]
-    return blocks
-
-
-@torch.no_grad()
 def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                            drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a support drawn alone (not in a loop), :data:`C.THIN_SUPPORT` voxels thick
@@ -2197,7 +2164,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
-    :func:`thin_supports_as_bases`, :func:`supports_as_tops`,
+    :func:`thin_supports_as_bases`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
     :func:`start_rotations_first`, and with ``order``,
@@ -2234,7 +2201,6 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
         b = thin_supports_as_bases(b, size=size, drawn=d)
-        b = supports_as_tops(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(stack_ids_upward(order_nested_steps(unwrap_single_loops(b))), size=size)

@@ -11,8 +11,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
-                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
-                                      supports_as_tops)
+                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -1050,21 +1049,3 @@ def test_a_support_written_through_the_seat_is_split_at_the_arm_panels():
     on_top = _text(CLUB_ARMS.format(seat="Draw(Support, Cuboid, P=(-10, 0, 0), G=(6, 6))", h=-4, a1=0, t=6, r1=6))
     for keep in (label, inside, on_top):
         assert torch.equal(seats_beside_arm_panels(keep), keep)
-
-
-def test_the_one_support_of_a_program_with_no_top_is_written_as_the_top():
-    # stream-2 shape 1416: a club chair's seat and support of one footprint, drawn as one
-    # support cuboid
-    club = CLUB.replace("Draw(Top, Square, P=(-10, 0, 0), G=(7, 10))\n", "").format(part="{part}", t=1)
-    seat = "Draw({part}, P=(-10, 0, 0), G=(7, 10))\nDraw(Base, Circle, P=(-11, 0, 0), G=(1, 10))\n"
-    support = _text(club.replace("Draw({part}, P=(-11, 0, 0), G=(1, 10))\n", seat.format(part="Support, Cuboid")))
-    top = _text(club.replace("Draw({part}, P=(-11, 0, 0), G=(1, 10))\n", seat.format(part="Top, Square")))
-    assert torch.equal(execute(support), execute(top))
-    assert torch.equal(supports_as_tops(support), top) and torch.equal(supports_as_tops(top), top)
-    assert torch.equal(settle_programs(support), settle_programs(top))
-    disc = _text("Draw(Support, Cylinder, P=(-12, 0, 0), G=(8, 5))")
-    assert int(supports_as_tops(disc)[0, 0, 0, 0]) == C.ID_TOP_CIRCLE
-    # a support under a top, and two supports, stay
-    for keep in (_text(CLUB.format(part="Support, Cylinder", t=3)),
-                 _text("Draw(Support, Cylinder, P=(-12, 0, 0), G=(4, 5))\nDraw(Support, Cuboid, P=(-8, 0, 0), G=(4, 3))")):
-        assert torch.equal(supports_as_tops(keep), keep)
