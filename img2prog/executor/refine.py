@@ -963,17 +963,20 @@ def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return _rewrite_kept(blocks, C.SQUARE_OF_RECTANGLE, shorter, size=size, drawn=drawn)
 
 
-def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn) -> torch.Tensor:
-    """Rows of an ID in ``ids`` get its value as ID and ``edit`` (in place on the (n, 8)
-    rows, or None) to their arguments; the first such rewrite per shape that keeps the
-    drawing is kept (two parts may hide each other: settling's next pass takes the
-    others).  (B, K, 3, 8) -> same."""
+def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn,
+                  where: torch.Tensor | None = None) -> torch.Tensor:
+    """Rows of an ID in ``ids`` (and, given, where the (B, K * 3) mask ``where`` is set)
+    get its value as ID and ``edit`` (in place on the (n, 8) rows, or None) to their
+    arguments; the first such rewrite per shape that keeps the drawing is kept (two
+    parts may hide each other: settling's next pass takes the others).
+    (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
     B, K = blocks.shape[:2]
     blocks = blocks.clone()
     rows = blocks.view(B, -1, C.ROW_WIDTH)
-    b, r = _id_mask(rows[..., 0], ids).nonzero(as_tuple=True)
+    pick = _id_mask(rows[..., 0], ids)
+    b, r = (pick if where is None else pick & where).nonzero(as_tuple=True)
     if not len(b):
         return blocks
     drawn = execute(blocks, size=size) if drawn is None else drawn
@@ -1956,30 +1959,13 @@ def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     or less, whose bottom is the program's lowest, as the base of the same arguments
     (:data:`C.BASE_OF_SUPPORT`) where the program has no base: a disc on the floor under
     a seat, which templates write as a base.  (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
-    B, K = blocks.shape[:2]
-    blocks = blocks.clone()
-    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    rows = blocks.view(blocks.shape[0], -1, C.ROW_WIDTH)
     ids = rows[..., 0]
     floor = torch.where(_id_mask(ids, C.VERTICAL_EXTENTS), rows[..., 1], C.ARG_MAX + 1).amin(1, keepdim=True)
     no_base = ~_id_mask(ids, {*C.BASE_OF_SUPPORT.values(), C.ID_BASE_LINE}).any(1, keepdim=True)
     alone = (torch.arange(rows.shape[1], device=blocks.device) % C.NUM_STEPS == 0)[None]  # a block's first row
-    thin = _id_mask(ids, C.BASE_OF_SUPPORT) & (rows[..., 4] <= C.THIN_SUPPORT) & (rows[..., 1] == floor)
-    b, r = (thin & no_base & alone).nonzero(as_tuple=True)
-    if not len(b):
-        return blocks
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    table = torch.arange(C.VOCAB_SIZE, device=blocks.device)
-    for old, new in C.BASE_OF_SUPPORT.items():
-        table[old] = new
-    cand = rows[b].clone()
-    n = torch.arange(len(b), device=blocks.device)
-    cand[n, r, 0] = table[cand[n, r, 0]]
-    cand = cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH)
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    blocks[won] = cand[pick]
-    return blocks
+    thin = (rows[..., 4] <= C.THIN_SUPPORT) & (rows[..., 1] == floor)
+    return _rewrite_kept(blocks, C.BASE_OF_SUPPORT, None, size=size, drawn=drawn, where=thin & no_base & alone)
 
 
 @torch.no_grad()
