@@ -266,3 +266,24 @@ def test_shipped_generator_searches_settled_programs_again(monkeypatch):
     assert torch.equal(settle_programs(unordered), got)
     monkeypatch.setattr(ProgramGenerator, "_settled_again", lambda self, target, blocks, **kw: blocks)
     assert not torch.equal(model.infer(target[:1], refine=6, polish=8, retry=4)["blocks"], truth[:1])
+
+
+@pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
+def test_shipped_generator_rescues_shapes_misread_from_the_start(monkeypatch):
+    # held-out shape 3072 of the tenth stream: a chair the network reads as a seat on a
+    # base, drawn at IoU 0.76 after every other step; forced to write a support as its
+    # second block, it decodes the whole program
+    import torch
+
+    from img2prog.core import constants as C
+    from img2prog.executor import execute
+    from img2prog.inference import load_generator
+    from img2prog.metrics.shape import iou_batch
+    from img2prog.testing import held_out_shape
+
+    model = load_generator()
+    truth, target = held_out_shape(3072, seed=10_000_003)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+    monkeypatch.setattr(C, "RESCUE_BLOCKS", 0)
+    got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
+    assert float(iou_batch(target[:, 0] > 0, execute(got))) < C.RETRY_MIN_IOU

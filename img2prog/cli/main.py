@@ -268,8 +268,9 @@ POLISH_HELP = (f"then up to R whole-program edits per shape (an argument +-1, a 
                f"the IoU (0: none of these; default {C.POLISH_ROUNDS})")
 RETRY_HELP = (f"then decode shapes not drawn exactly (IoU >= {C.RETRY_MIN_IOU}) again, once for each of their B least "
               "certain blocks with its first token set to the second choice, and once without refinement where "
-              "it changed their first decoding; the best drawing is kept when it "
-              f"raises the IoU (0: none; default {C.RETRY_BLOCKS})")
+              "it changed their first decoding; with polishing, shapes drawn worse than that are decoded again "
+              f"with every statement ID as the first token of each of their first {C.RESCUE_BLOCKS} blocks; the best "
+              f"drawing is kept when it raises the IoU (0: none; default {C.RETRY_BLOCKS})")
 SETTLE_HELP = ("keep the program as the network and the search wrote it (default: its canonical form, as template "
                "labels are written: blocks sorted, hidden blocks dropped, hidden faces moved to where parts meet, "
                "a face two parts of one footprint share lowered, parts that draw as one merged, rotations started "

@@ -49,6 +49,12 @@ token, for a shape polishing left near its input
 RETRY_MIN_IOU: float = 0.9
 """Only shapes drawn at least this well are retried: a near miss is a part missed,
 added or mistaken; an input far from every program gains little from a second choice."""
+RESCUE_BLOCKS: int = 2
+"""Shapes drawn worse than ``RETRY_MIN_IOU`` after the search are decoded again with
+every statement ID as the first token of each of their first this many blocks (0: not
+at all; :meth:`img2prog.models.generator.ProgramGenerator.infer`)."""
+RESCUE_CHUNK: int = 256
+"""Those decodings run this many at a time (the memory of a batch of 32^3 canvases)."""
 RETRY_ALL_MIN_IOU: float = 0.99
 RETRY_ALL_BLOCKS: int = 10
 """Shapes drawn at least this well are retried at up to this many of their least certain
@@ -183,6 +189,8 @@ same: the templates draw bars 1-2 voxels thick and sideboards 3 or more (an arm 
 network writes as a bar)."""
 BASE_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_BASE_CIRCLE, ID_SUPPORT_CUBOID: ID_BASE_SQUARE}
 """Each support and the base of the same arguments (the same drawing)."""
+TOP_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_TOP_CIRCLE, ID_SUPPORT_CUBOID: ID_TOP_SQUARE}
+"""Each support and the top of the same arguments (the same drawing)."""
 THIN_SUPPORT: int = 2
 """A support this many voxels thick or less, standing lowest in a program with no base,
 is written as the base of its footprint (:data:`BASE_OF_SUPPORT`): of 20,000 chair

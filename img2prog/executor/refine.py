@@ -24,7 +24,8 @@ The steps, in the order inference runs them:
   hidden faces moved to where parts meet, the face two parts of one footprint share
   lowered, parts that draw as one merged, thick bars written as sideboards, thin
   supports on the floor written as bases, a support run up through a seat split at the
-  arm panels beside it, rotations started at their least angle.
+  arm panels beside it, a support that a back stands on written as the seat, rotations
+  started at their least angle.
   The drawing never changes.
 """
 from __future__ import annotations
@@ -1378,8 +1379,9 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     """Write two parts side by side that draw as one part as that one part.
 
     A back three voxels thick draws as a back two thick and a back one thick beside
-    it.  For every two statements of one ID anchored at a corner along a1 or a2, in
-    blocks of the same loops, with every argument equal but that axis's span, where
+    it; an arm's bar as a shorter bar and a chair beam at its end.  For every two
+    statements of one ID (or a bar and a chair beam: the bar) anchored at a corner
+    along a1 or a2, in blocks of the same loops, with every argument equal but that axis's span, where
     the two spans touch or overlap: the earlier block's statement spans both and the
     later block goes, kept when the drawing is the same.  Repeats while a shape changes.
 
@@ -1401,8 +1403,11 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         for axis, ids in ((1, C.START_FACES_A1), (2, C.START_FACES_A2)):
             s0, e0 = 1 + axis, 4 + axis  # columns of the start and the span
             other = torch.ones(C.ROW_WIDTH, dtype=torch.bool, device=dev)
-            other[[s0, e0]] = False
+            other[[0, s0, e0]] = False
             eq = (rows[:, :, None, other] == rows[:, None, :, other]).all(-1)
+            idi, idj = rows[:, :, None, 0], rows[:, None, :, 0]
+            bar = (idi == C.ID_HORIZONTAL_BAR) | (idj == C.ID_HORIZONTAL_BAR)
+            eq &= (idi == idj) | (bar & ((idi == C.ID_CHAIR_BEAM) | (idj == C.ID_CHAIR_BEAM)))
             a, b = rows[..., s0], rows[..., s0] + rows[..., e0]
             touch = (a[:, :, None] <= b[:, None, :]) & (a[:, None, :] <= b[:, :, None])
             ok = eq & touch & _id_mask(rows[..., 0], ids)[:, :, None] & later
@@ -1417,6 +1422,7 @@ def merge_side_by_side_parts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
             lo = torch.minimum(a[s, i], a[s, j])
             c[n, i, s0] = lo
             c[n, i, e0] = torch.maximum(b[s, i], b[s, j]) - lo
+            c[n, i, 0] = torch.where(bar[s, i, j], C.ID_HORIZONTAL_BAR, c[n, i, 0])
             cands.append(_without(c.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), n, kj))
             owner.append(s)
         return (torch.cat(cands), torch.cat(owner)) if cands else None
@@ -1953,6 +1959,24 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def seats_under_backs_as_tops(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                              drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write the one support drawn alone in a program with no top, whose top face a back
+    stands on, as the top of the same arguments (:data:`C.TOP_OF_SUPPORT`): a thick seat
+    between arm panels that a network wrote as a support (of 12,000 labels of six
+    categories, none has a back on a support and no top).  (B, K, 3, 8) -> same."""
+    rows = blocks.view(blocks.shape[0], -1, C.ROW_WIDTH)
+    ids = rows[..., 0]
+    sup = _id_mask(ids, C.TOP_OF_SUPPORT)
+    no_top = ~_id_mask(ids, set(C.TOP_OF_SUPPORT.values()) | {C.ID_TOP_RECTANGLE}).any(1, keepdim=True)
+    alone = (torch.arange(rows.shape[1], device=blocks.device) % C.NUM_STEPS == 0)[None]  # a block's first row
+    back_bottom = torch.where(ids == C.ID_BACK, rows[..., 1], C.ARG_MAX + 1)  # (B, R)
+    backed = ((rows[..., 1] + rows[..., 4])[..., None] == back_bottom[:, None]).any(-1)
+    where = sup & alone & backed & no_top & (sup.sum(1, keepdim=True) == 1)
+    return _rewrite_kept(blocks, C.TOP_OF_SUPPORT, None, size=size, drawn=drawn, where=where)
+
+
+@torch.no_grad()
 def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                            drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a support drawn alone (not in a loop), :data:`C.THIN_SUPPORT` voxels thick
@@ -2150,7 +2174,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
-    :func:`thin_supports_as_bases`,
+    :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
     :func:`start_rotations_first`, and with ``order``,
@@ -2187,6 +2211,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
         b = thin_supports_as_bases(b, size=size, drawn=d)
+        b = seats_under_backs_as_tops(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(stack_ids_upward(order_nested_steps(unwrap_single_loops(b))), size=size)

@@ -103,12 +103,12 @@ def count_true(mask):
     import torch
     import torch.nn.functional as F
 
-    x = mask.reshape(mask.shape[0], -1).contiguous().view(torch.uint8)
+    x = mask.flatten(1).contiguous().view(torch.uint8)
     group = 8 * _LANE_WORDS
     pad = -x.shape[1] % group
     if pad:
         x = F.pad(x, (0, pad))
-    words = x.view(torch.int64).view(x.shape[0], -1, _LANE_WORDS).sum(-1)  # (B, G)
+    words = x.view(torch.int64).view(x.shape[0], x.shape[1] // group, _LANE_WORDS).sum(-1)  # (B, G)
     shifts = torch.arange(0, 64, 8, device=x.device)
     return ((words[..., None] >> shifts) & 255).sum((1, 2))
 

@@ -368,6 +368,9 @@ class ProgramGenerator(nn.Module):
         if polish:
             blocks = self._finish(target, blocks, refine=refine, polish=polish, refit=refit, sidestep=sidestep,
                                   append=append)
+        if retry and polish and C.RESCUE_BLOCKS:
+            blocks = self._rescue(target, blocks, refine=refine, polish=polish, refit=refit, sidestep=sidestep,
+                                  append=append)
         if settle:
             searched = blocks
             blocks = settle_programs(blocks, size=N, order=order)
@@ -403,6 +406,55 @@ class ProgramGenerator(nn.Module):
             blocks = _refit(tgt, blocks, polish=polish, rows=(blocks != fitted).flatten(1).any(1).nonzero(as_tuple=True)[0])
         if refit:  # small parts nothing so far drew
             blocks = _add_missed(tgt, blocks, polish=polish)
+        return blocks
+
+    def _rescue(self, target, blocks, *, refine: int, polish: int, refit: bool, sidestep: int,
+                append: bool) -> torch.Tensor:
+        """The last search step of :meth:`infer`, for shapes drawn worse than
+        ``C.RETRY_MIN_IOU``: the network misread them from an early block on, and
+        every retry went on from the misreading (a seat 12 voxels thick read as a thin
+        seat on a tall support).  Each is decoded again once for every statement ID as
+        the first token of each of its first ``C.RESCUE_BLOCKS`` blocks, however
+        unlikely the network found it (measured: the IDs that recover such shapes rank
+        7th to 20th), and refined; of these, the one drawn best is polished and kept
+        where it raises the IoU, and searched on (:meth:`_finish`) where it is then
+        drawn within ``C.RETRY_MIN_IOU`` (of exact drawings, one whose canonical form
+        templates write, as in the retries).  (B, 1, N, N, N), (B, K, 3, 8) -> (B, K, 3, 8)."""
+        from img2prog.executor.refine import first_best, polish_programs
+        from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
+
+        tgt = target[:, 0] > 0.5
+        N, K, dev = tgt.shape[-1], blocks.shape[1], blocks.device
+        cur = iou_batch(tgt, execute(blocks, size=N))
+        low = ((cur < C.RETRY_MIN_IOU) & tgt.flatten(1).any(1)).nonzero(as_tuple=True)[0]  # (an empty input: a warm-up)
+        if not len(low):
+            return blocks
+        tokens = torch.arange(1, C.ID_END, device=dev)
+        shape, k, tok = (g.flatten() for g in torch.meshgrid(
+            low, torch.arange(min(C.RESCUE_BLOCKS, K), device=dev), tokens, indexing="ij"))
+        force = torch.full((len(shape), K), -1, dtype=torch.long, device=dev)
+        force[torch.arange(len(shape), device=dev), k] = tok
+        alt = torch.cat([self.infer(target[shape[i:i + C.RESCUE_CHUNK]], refine=refine, settle=False, refit=False,
+                                    sidestep=0, append=False, force=force[i:i + C.RESCUE_CHUNK])["blocks"]
+                         for i in range(0, len(shape), C.RESCUE_CHUNK)])
+        score = iou_batch(tgt[shape], execute(alt, size=N))
+        if C.PRIOR_RECHECK:  # of exact drawings, one a template would write
+            exact = score >= 1
+            score[exact] += C.PRIOR_BONUS * (exact_share(alt[exact], tgt[shape[exact]], drawn_exact=exact[exact]) > 0)
+        first = first_best(score, shape, torch.zeros_like(cur))
+        won = (first < len(alt)).nonzero(as_tuple=True)[0]
+        if not len(won):
+            return blocks
+        fixed = polish_programs(tgt[won], alt[first[won]], rounds=polish)
+        better = iou_batch(tgt[won], execute(fixed, size=N)) > cur[won]
+        won, fixed = won[better], fixed[better]
+        blocks = blocks.clone()
+        blocks[won] = fixed
+        on = won[iou_batch(tgt[won], execute(fixed, size=N)) >= C.RETRY_MIN_IOU]
+        if len(on):
+            blocks[on] = self._finish(target[on], blocks[on], refine=refine, polish=polish, refit=refit,
+                                      sidestep=sidestep, append=append)
         return blocks
 
     def _settled_again(self, target, blocks, *, refine: int, polish: int, sidestep: int,

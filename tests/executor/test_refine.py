@@ -11,7 +11,8 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
-                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels)
+                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
+                                      seats_under_backs_as_tops)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -1049,3 +1050,58 @@ def test_a_support_written_through_the_seat_is_split_at_the_arm_panels():
     on_top = _text(CLUB_ARMS.format(seat="Draw(Support, Cuboid, P=(-10, 0, 0), G=(6, 6))", h=-4, a1=0, t=6, r1=6))
     for keep in (label, inside, on_top):
         assert torch.equal(seats_beside_arm_panels(keep), keep)
+
+
+SEAT_UNDER_BACK = """
+Draw({seat}, P=(-10, 0, 0), G=(9, {r}))
+Draw(Base, Circle, P=(-11, 0, 0), G=(1, 10))
+For(2, Translation, u=(0, 0, 20))
+  Draw(Sideboard, Cuboid, P=(-11, 0, -11), G=(17, 10, 2))
+EndFor
+Draw(Back, Cuboid, P=({h}, 7, -11), G=(13, 3, 22, 0))
+"""
+
+
+@pytest.mark.parametrize("support, top", [("Support, Cuboid", "Top, Square"), ("Support, Cylinder", "Top, Circle")])
+def test_a_support_a_back_stands_on_is_written_as_the_seat(support, top):
+    # stream-2 shape 1416, stream-7 3558, stream-10 4634: a thick seat between arm
+    # panels, the back on it, decoded as a support; templates write it as the top
+    decoded, label = (_text(SEAT_UNDER_BACK.format(seat=s, r=10, h=-1)) for s in (support, top))
+    assert torch.equal(execute(decoded), execute(label))
+    assert torch.equal(seats_under_backs_as_tops(decoded), label)
+    assert torch.equal(settle_programs(decoded), settle_programs(label))
+    # supports stay where the back stands elsewhere, a top is written, or there are two
+    elsewhere = _text(SEAT_UNDER_BACK.format(seat=support, r=10, h=0))
+    topped = _text(SEAT_UNDER_BACK.format(seat=support, r=10, h=-1) + "Draw(Top, Square, P=(-1, 0, 0), G=(1, 4))\n")
+    two = _text(SEAT_UNDER_BACK.format(seat=support, r=10, h=-1) + f"Draw({support}, P=(-10, 0, 0), G=(9, 4))\n")
+    for keep in (label, elsewhere, topped, two):
+        assert torch.equal(seats_under_backs_as_tops(keep), keep)
+
+
+ARM_BARS = """
+Draw(Top, Rectangle, P=(-2, -2, 0), G=(2, 7, 8))
+For(2, Translation, u=(0, 13, 0))
+  For(2, Translation, u=(0, 0, 15))
+    Draw(Leg, Cuboid, P=(-11, -9, -8), G=(9, 1, 1))
+  EndFor
+EndFor
+For(2, Translation, u=(0, 0, 15))
+  Draw(HorizontalBar, Cuboid, P=(1, {a1}, -8), G=(2, {r1}, 1))
+EndFor
+{beam}
+Draw(Back, Cuboid, P=(0, 2, -8), G=(11, 3, 16, 4))
+"""
+BEAM_LOOP = "For(2, Translation, u=(0, 0, 15))\n  Draw(ChairBeam, Cuboid, P=(1, -9, -8), G=({t}, 2, 1))\nEndFor"
+
+
+def test_a_bar_written_as_a_shorter_bar_and_a_chair_beam_is_merged():
+    # stream-8 shape 1522, stream-10 4660: an arm's bar decoded as a chair beam at its
+    # front end and the rest of the bar
+    label = _text(ARM_BARS.format(a1=-9, r1=11, beam=""))
+    decoded = _text(ARM_BARS.format(a1=-7, r1=9, beam=BEAM_LOOP.format(t=2)))
+    assert torch.equal(execute(decoded), execute(label))
+    assert torch.equal(merge_side_by_side_parts(decoded), label)
+    assert torch.equal(settle_programs(decoded), settle_programs(label))
+    # a beam of another height at the bar's end is a part of its own
+    taller = _text(ARM_BARS.format(a1=-7, r1=9, beam=BEAM_LOOP.format(t=3)))
+    assert torch.equal(merge_side_by_side_parts(taller), taller)

@@ -224,6 +224,17 @@ def test_count_bits_counts_the_bits_of_packed_masks():
         packed = _pack(m, torch.uint8)
         assert torch.equal(count_bits(packed), count_true(m))
         assert count_bits(packed)[0] == n ** 3 and count_bits(packed)[1] == 0
+        assert torch.equal(count_true(m), m.flatten(1).sum(1))
+
+
+def test_count_true_and_iou_of_an_empty_batch():
+    # the search scores the shapes a step picked, and a step may pick none
+    import torch
+
+    from img2prog.metrics.shape import count_true, iou_batch
+
+    none = torch.zeros(0, 8, 8, 8, dtype=torch.bool)
+    assert count_true(none).shape == (0,) and iou_batch(none, none).shape == (0,)
 
 
 def test_same_grids_matches_a_voxel_by_voxel_compare():
