@@ -447,11 +447,12 @@ class ProgramGenerator(nn.Module):
         if not len(won):
             return blocks
         fixed = polish_programs(tgt[won], alt[first[won]], rounds=polish)
-        better = iou_batch(tgt[won], execute(fixed, size=N)) > cur[won]
-        won, fixed = won[better], fixed[better]
+        got = iou_batch(tgt[won], execute(fixed, size=N))
+        better = got > cur[won]
+        won, fixed, got = won[better], fixed[better], got[better]
         blocks = blocks.clone()
         blocks[won] = fixed
-        on = won[iou_batch(tgt[won], execute(fixed, size=N)) >= C.RETRY_MIN_IOU]
+        on = won[got >= C.RETRY_MIN_IOU]
         if len(on):
             blocks[on] = self._finish(target[on], blocks[on], refine=refine, polish=polish, refit=refit,
                                       sidestep=sidestep, append=append)
