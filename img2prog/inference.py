@@ -35,6 +35,36 @@ def load_generator(path: str | os.PathLike | None = None, *, device=None):
     return model.to(device or "cpu").eval()
 
 
+def load_generators(weights: str | os.PathLike | None = None, *, second: str | os.PathLike | bool | None = None,
+                    device=None):
+    """The generator inference runs: that of ``weights`` (default: the shipped one),
+    joined by a second one as a :class:`~img2prog.models.generator.GeneratorPair`.
+    ``second``: a checkpoint, ``False`` for none, or ``None``: the shipped second
+    generator (``generator_second.pt``) when ``weights`` is the shipped one, else none
+    (a checkpoint of one's own is scored alone)."""
+    from img2prog.models.generator import GeneratorPair
+
+    first = load_generator(weights, device=device)
+    if second is None:
+        second = SECOND_GENERATOR if weights is None and shipped_weights(SECOND_GENERATOR).is_file() else False
+        if second:
+            second = shipped_weights(second)
+    if second is False:
+        return first
+    return GeneratorPair(first, load_generator(second, device=device)).eval()
+
+
+def second_of(model) -> bool:
+    """Whether ``model`` (from :func:`load_generators`) has a second generator."""
+    from img2prog.models.generator import GeneratorPair
+
+    return isinstance(model, GeneratorPair)
+
+
+SECOND_GENERATOR = "generator_second"
+"""Name of the shipped second generator's weights (:func:`load_generators`)."""
+
+
 def load_neural_executor(path: str | os.PathLike | None = None, *, device=None):
     """A :class:`~img2prog.models.neural_executor.NeuralExecutor` in eval mode from a
     checkpoint (default: the shipped weights)."""
@@ -78,10 +108,12 @@ def _worker_pool(model, workers: int, search: dict):
     share of torch's threads, inferring with ``search`` (:func:`_infer_task`)."""
     import multiprocessing as mp
 
+    from img2prog.models.generator import model_spec
+
     threads = max(1, torch.get_num_threads() // workers)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     return mp.get_context("spawn").Pool(workers, initializer=_init_infer_worker,
-                                        initargs=(model.cfg, state, threads, search))
+                                        initargs=(model_spec(model), state, threads, search))
 
 
 def pool_size(workers: int, batches: int) -> int:
@@ -97,19 +129,19 @@ def pool_size(workers: int, batches: int) -> int:
 _WORKER: dict = {}
 
 
-def _init_infer_worker(cfg, state, threads: int, search: dict) -> None:
+def _init_infer_worker(spec, state, threads: int, search: dict) -> None:
     import signal
 
     from img2prog.core.memory import keep_freed_memory
-    from img2prog.models.generator import ProgramGenerator
+    from img2prog.models.generator import from_spec
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     keep_freed_memory()
     torch.set_num_threads(threads)
     try:
-        model = ProgramGenerator(cfg)
+        model = from_spec(spec)
         model.load_state_dict(state)
-        model.eval().infer(torch.zeros(1, 1, *(cfg.grid,) * 3), **search)  # first-call set-up, before any batch
+        model.eval().infer(torch.zeros(1, 1, *(model.cfg.grid,) * 3), **search)  # first-call set-up, before any batch
         _WORKER.update(model=model, search=search)
     except Exception as e:  # raised with the first task: a pool respawns workers whose initializer fails
         _WORKER["error"] = e
@@ -156,7 +188,7 @@ def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]
     return out
 
 
-def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batch_size: int = 64,
+def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, device=None, batch_size: int = 64,
                  workers: int = 1, progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
                  polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS, settle: bool = True) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
@@ -164,8 +196,9 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
     and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means, also
     per first-level folder of ``src`` as ``by_folder`` when there are several).
     ``refine``, ``polish``, ``retry`` and ``settle`` as in
-    :meth:`~img2prog.models.generator.ProgramGenerator.infer`; ``workers`` as in
-    :func:`infer_batches` (0: :func:`pool_size`)."""
+    :meth:`~img2prog.models.generator.ProgramGenerator.infer`; ``weights`` and
+    ``second`` as in :func:`load_generators`; ``workers`` as in :func:`infer_batches`
+    (0: :func:`pool_size`)."""
     from tqdm import tqdm
 
     from img2prog.dsl.encoding import from_blocks
@@ -178,7 +211,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, device=None, batc
 
     device = torch.device(device or "cpu")
     shapes = find_shapes(src, folders=True)
-    model = load_generator(weights, device=device)
+    model = load_generators(weights, second=second, device=device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, lines = [], []
@@ -228,20 +261,21 @@ def _means(rows: list[dict]) -> dict:
     return out
 
 
-def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None, seed: int = 0,
+def bench_infer(*, batch: int = 64, count: int = 256, weights=None, second=None, device=None, seed: int = 0,
                 workers: int = 1, refine: int = C.REFINE_SLOTS, polish: int = C.POLISH_ROUNDS,
                 retry: int = C.RETRY_BLOCKS, settle: bool = True) -> dict:
     """ms per shape of greedy program inference (canvas execution, ``refine``, ``polish``,
     ``retry`` and ``settle`` included) over ``count`` template shapes in batches of
     ``batch``, spread over ``workers`` processes as in :func:`infer_batches` (their
-    start-up and one warm-up batch each not timed)."""
+    start-up and one warm-up batch each not timed); ``weights`` and ``second`` as in
+    :func:`load_generators`."""
     import time
 
     from img2prog.data.programs import sample_blocks
     from img2prog.executor.symbolic import execute
 
     device = torch.device(device or "cpu")
-    model = load_generator(weights, device=device)
+    model = load_generators(weights, second=second, device=device)
     blocks, _ = sample_blocks({"chair": 1, "table": 1}, count, [seed, 7])
     x = execute(torch.from_numpy(blocks).to(device)).unsqueeze(1).float()
     workers = workers if device.type == "cpu" else 1
@@ -262,6 +296,7 @@ def bench_infer(*, batch: int = 64, count: int = 256, weights=None, device=None,
     else:  # the pool is idle between warm-up and clock: no timed batch starts early
         with _worker_pool(model, workers, search) as pool:
             dt = clock(lambda xs: [r.get() for r in [pool.apply_async(_infer_task, (b,)) for b in xs]])
-    return {"batch": batch, "refine": refine, "polish": polish, "retry": retry, "settle": settle, "shapes": count,
+    return {"batch": batch, "refine": refine, "polish": polish, "retry": retry, "settle": settle,
+            "second": second_of(model), "shapes": count,
             "ms_per_shape": round(1000 * dt / count, 3), "device": str(device), "workers": workers,
             "threads": max(1, threads // workers), "load_average": round(os.getloadavg()[0], 2)}

@@ -130,8 +130,8 @@ def cmd_bench(a) -> int:
         count = a.count or 256
         for bs in a.batch or [64]:
             workers = pool_size(0 if a.workers is None else _workers(a.workers), -(-count // bs))
-            print(json.dumps(bench_infer(batch=bs, count=count, weights=a.weights, workers=workers,
-                                         device=_device(a.device), seed=a.seed, **_search(a))))
+            print(json.dumps(bench_infer(batch=bs, count=count, weights=a.weights, second=_second(a),
+                                         workers=workers, device=_device(a.device), seed=a.seed, **_search(a))))
     elif a.what.startswith("train-"):
         from img2prog.bench import bench_train
 
@@ -155,20 +155,22 @@ def cmd_evaluate(a) -> int:
         torch.set_num_threads(a.threads)
     dev = _device(a.device)
     if a.what == "generator":
-        from img2prog.inference import load_generator
+        from img2prog.inference import load_generators, second_of
         from img2prog.training.generator import evaluate_generator
 
-        model = load_generator(a.weights, device=dev)
+        model = load_generators(a.weights, second=_second(a), device=dev)
         search = _search(a)
-        res = {**search, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
-                                              progress=not a.quiet, workers=_workers(a.workers, auto=True),
-                                              **search)}
+        second = str(a.second) if a.second else "shipped" if second_of(model) else None
+        res = {**search, "second": second, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
+                                                                progress=not a.quiet,
+                                                                workers=_workers(a.workers, auto=True), **search)}
     else:
         for opt in ("refine", "polish", "retry"):
             if getattr(a, opt) is not None:
                 raise InputError(f"--{opt} is an option of `evaluate generator`")
-        if a.no_settle or a.workers:
-            raise InputError(f"--{'no-settle' if a.no_settle else 'workers'} is an option of `evaluate generator`")
+        for opt in ("no_settle", "workers", "second", "no_second"):
+            if getattr(a, opt):
+                raise InputError(f"--{opt.replace('_', '-')} is an option of `evaluate generator`")
         from img2prog.inference import load_neural_executor
         from img2prog.training.executor import evaluate_executor
 
@@ -196,6 +198,17 @@ def _search(a) -> dict:
     return out
 
 
+def _second(a):
+    """--second PATH / --no-second -> the ``second`` of :func:`img2prog.inference.load_generators`."""
+    if a.second and a.no_second:
+        raise InputError("--second and --no-second: expected one of them, got both")
+    if a.second:
+        if not Path(a.second).is_file():
+            raise InputError(f"--second {a.second}: no such checkpoint")
+        return a.second
+    return False if a.no_second else None
+
+
 def _workers(n: int, *, auto: bool = False) -> int:
     """--workers, checked (0 means one per usable core where ``auto``)."""
     if n < (0 if auto else 1):
@@ -206,7 +219,8 @@ def _workers(n: int, *, auto: bool = False) -> int:
 def cmd_infer(a) -> int:
     from img2prog.inference import infer_folder
 
-    rows = infer_folder(a.shapes, a.out, weights=a.weights, device=_device(a.device), batch_size=a.batch_size,
+    rows = infer_folder(a.shapes, a.out, weights=a.weights, second=_second(a), device=_device(a.device),
+                        batch_size=a.batch_size,
                         workers=_workers(a.workers, auto=True), progress=not a.quiet, pictures=not a.no_png,
                         **_search(a))
     ious = [r["iou"] for r in rows]
@@ -276,6 +290,15 @@ SETTLE_HELP = ("keep the program as the network and the search wrote it (default
                "a face two parts of one footprint share lowered, parts that draw as one merged, rotations started "
                "at their least angle; the drawing unchanged)")
 
+SECOND_HELP = ("with --retry and --polish, shapes the search leaves not drawn exactly (or drawn only as no template "
+               "would) are inferred again by this second generator, whose program is kept where it draws better "
+               "(default: the shipped second generator with the shipped weights, none with --weights)")
+
+
+def _second_options(p, prefix: str = "") -> None:
+    p.add_argument("--second", type=Path, metavar="CKPT", help=prefix + SECOND_HELP)
+    p.add_argument("--no-second", action="store_true", help=prefix + "no second generator")
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="img2prog", description="Photos and voxel shapes of furniture to 3D shape programs.")
@@ -333,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("shapes", help=".npz/.npy/.binvox/.mat file or a folder of them")
     i.add_argument("--out", required=True, type=Path)
     i.add_argument("--weights", help="generator checkpoint (default: the shipped weights)")
+    _second_options(i)
     i.add_argument("--batch-size", type=int, default=64)
     i.add_argument("--workers", type=int, default=0,
                    help="CPU processes, each inferring whole batches (default 0: one per usable core "
@@ -349,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="held-out evaluation of the generator or the neural executor")
     ev.add_argument("what", choices=["generator", "executor"])
     ev.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    _second_options(ev, "generator: ")
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
     ev.add_argument("--seed", type=int, default=C.EVAL_SEED, help="held-out stream (training never uses it)")
     ev.add_argument("--json", type=Path, help="also write the result here")
@@ -389,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
     b.add_argument("what", choices=["executor", "infer", "render", "train-generator", "train-executor"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
+    _second_options(b, "infer: ")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
     b.add_argument("--polish", type=int, metavar="R", help="infer: " + POLISH_HELP)
     b.add_argument("--retry", type=int, metavar="B", help="infer: " + RETRY_HELP)

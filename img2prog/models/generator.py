@@ -664,6 +664,76 @@ class ProgramGenerator(nn.Module):
         return blocks
 
 
+
+class GeneratorPair(nn.Module):
+    """Two generators trained apart, inferring as one.
+
+    With the full search (``retry`` and ``polish``), the shapes the first generator's
+    search leaves not drawn exactly, or drawn exactly only by a program no template
+    would write (:func:`exact_share` 0), are inferred again by the second with the
+    same search; its program replaces the first's where it draws the shape better, or
+    as exactly and plausibly where the first's was not.  Why: generators trained apart
+    misread different shapes (of the shipped generator's wrong programs on two
+    held-out streams, a second trained from scratch for 9,500 steps writes 14 of 21
+    exactly), while the search cannot leave a reading the network got wrong from the
+    start.  Other searches, and ``soft`` or the internal options (``force``,
+    ``extend``, ``refine_rows``), are the first's alone, so that figures of the
+    network alone or of a partial search stay its own.
+
+    Shapes: as :meth:`ProgramGenerator.infer`.
+    """
+
+    def __init__(self, first: ProgramGenerator, second: ProgramGenerator):
+        super().__init__()
+        if first.cfg.grid != second.cfg.grid:
+            raise ShapeError(f"GeneratorPair: expected generators of one grid, got {first.cfg.grid} and "
+                             f"{second.cfg.grid}")
+        self.first, self.second = first, second
+
+    @property
+    def cfg(self) -> GeneratorConfig:
+        return self.first.cfg
+
+    @torch.no_grad()
+    def infer(self, target: torch.Tensor, **search) -> dict[str, torch.Tensor]:
+        """:meth:`ProgramGenerator.infer` of the first, the second's where it does better."""
+        from img2prog.executor.symbolic import execute
+        from img2prog.metrics.shape import iou_batch
+
+        out = self.first.infer(target, **search)
+        internal = search.get("soft") or any(search.get(k) is not None for k in ("force", "extend", "refine_rows"))
+        if internal or not (search.get("retry") and search.get("polish")):
+            return out
+        blocks, tgt = out["blocks"], target[:, 0] > 0.5
+        N, settled = tgt.shape[-1], search.get("settle", True)
+        iou = iou_batch(tgt, execute(blocks, size=N))
+        share = exact_share(blocks, tgt, settled=settled, drawn_exact=iou == 1)
+        again = (((iou < 1) | (share == 0)) & tgt.flatten(1).any(1)).nonzero(as_tuple=True)[0]
+        if not len(again):
+            return out
+        alt = self.second.infer(target[again], **search)["blocks"]
+        iou2 = iou_batch(tgt[again], execute(alt, size=N))
+        share2 = exact_share(alt, tgt[again], settled=settled, drawn_exact=iou2 == 1)
+        better = (iou2 > iou[again]) | ((iou2 == 1) & (iou[again] == 1) & (share2 > 0))
+        blocks = blocks.clone()
+        blocks[again[better]] = alt[better]
+        return {"blocks": blocks}
+
+
+def model_spec(model) -> tuple:
+    """What rebuilds ``model`` (a :class:`ProgramGenerator` or a :class:`GeneratorPair`)
+    elsewhere, its weights aside (:func:`from_spec`; worker processes)."""
+    if isinstance(model, GeneratorPair):
+        return ("pair", model.first.cfg, model.second.cfg)
+    return ("one", model.cfg)
+
+
+def from_spec(spec: tuple):
+    """The untrained model of a :func:`model_spec`."""
+    if spec[0] == "pair":
+        return GeneratorPair(ProgramGenerator(spec[1]), ProgramGenerator(spec[2]))
+    return ProgramGenerator(spec[1])
+
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
     """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops), each
     program they move polished again; only the shapes ``rows`` when given.
