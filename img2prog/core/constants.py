@@ -226,6 +226,10 @@ SETTLE_GROW: int = 2
 SETTLE_PASSES: int = 3
 """Settling repeats its steps on the programs the last pass changed, at most this often
 (one step can bare a move for an earlier one)."""
+SETTLE_BACK_END_IN = frozenset({ID_LEG_CUBOID})
+"""Parts in which settling pulls a back's hidden a2 ends back (its a1 faces shift with
+the tilt and stay; hidden in other parts, as a sofa's back in its arms, templates
+write them so)."""
 SETTLE_CENTRED_END_IDS = CENTRED_A1_PANELS
 SETTLE_END_IN = frozenset({ID_BACK})
 """Panels (centred on a1) whose +a1 ends, hidden in a back, settling pulls back

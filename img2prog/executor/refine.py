@@ -927,7 +927,8 @@ def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds
     drawing: a bar ends where the leg or back it meets begins.
 
     * A part ``[s, s + r)`` along a1 or a2 (``C.CORNER_CUBOIDS``), either end by one:
-      ``(s + 1, r - 1)`` or ``r - 1``; any part may hide it.
+      ``(s + 1, r - 1)`` or ``r - 1``; any part may hide it.  A back's a2 ends alike,
+      where legs hide them (``C.SETTLE_BACK_END_IN``: a back reaching into the rear legs).
     * An arm panel centred on a1 (``C.SETTLE_CENTRED_END_IDS``), its +a1 end by two
       ``(a1 - 1, r1 - 1)``, its -a1 end kept, where a back (``C.SETTLE_END_IN``) hides it.
 
@@ -935,6 +936,9 @@ def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds
     """
     for face in ("a1_start", "a1_end", "a2_start", "a2_end"):
         blocks, drawn = _move_hidden_faces(blocks, ids=C.CORNER_CUBOIDS, face=face, coverers=None,
+                                           size=size, rounds=rounds, drawn=drawn)
+    for face in ("a2_start", "a2_end"):
+        blocks, drawn = _move_hidden_faces(blocks, ids={C.ID_BACK}, face=face, coverers=C.SETTLE_BACK_END_IN,
                                            size=size, rounds=rounds, drawn=drawn)
     blocks, drawn = _move_hidden_faces(blocks, ids=C.SETTLE_CENTRED_END_IDS, face="centred_end",
                                        coverers=C.SETTLE_END_IN, size=size, rounds=rounds, drawn=drawn)
@@ -1977,6 +1981,47 @@ def seats_under_backs_as_tops(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def backs_between_posts_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                               drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a back flanked by a pair of posts of its height and thickness as the one
+    back they draw: a translation loop of two leg cuboids stepping along a2 only, each
+    copy spanning the back's a0 and a1 extents, the copies touching or overlapping the
+    untilted back's two a2 ends; the back widens to the three spans and the loop goes,
+    kept when the drawing is the same (a back written as two posts and a narrower back:
+    stream-12 shape 2004, stream-14 2596).  (B, K, 3, 8) -> same."""
+    if not len(blocks):
+        return blocks.clone()
+    B = blocks.shape[0]
+    first, second = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
+    posts = ((first[..., 0] == C.ID_TRANSLATE) & (first[..., 1] == 2) & (first[..., 2] == 0) & (first[..., 3] == 0)
+             & (first[..., 4] > 0) & (second[..., 0] == C.ID_LEG_CUBOID) & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    back = (first[..., 0] == C.ID_BACK) & (first[..., 7] == 0) & (second[..., 0] == C.ID_VACANT)
+    leg, bk = second[:, :, None], first[:, None, :]  # (B, Kpost, 1, 8) against (B, 1, Kback, 8)
+    same = (leg[..., [1, 2, 4, 5]] == bk[..., [1, 2, 4, 5]]).all(-1)  # h, a1 start, t, r1
+    lo, r, step = leg[..., 3], leg[..., 6], first[:, :, None, 4]  # the first copy [lo, lo + r), the second + step
+    b_lo, b_hi = bk[..., 3], bk[..., 3] + bk[..., 6]
+    joined = (lo <= b_lo) & (b_lo <= lo + r) & (b_hi >= lo + step) & (b_hi <= lo + step + r)
+    b, kp, kb = (posts[:, :, None] & back[:, None, :] & same & joined).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks.clone()
+    cand = blocks[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    row = cand[n, kb, 0]
+    row[:, 3] = second[b, kp, 3]
+    row[:, 6] = first[b, kp, 4] + second[b, kp, 6]
+    cand[n, kb, 0] = row
+    cand = _without(cand, n, kp)
+    if drawn is None:
+        from img2prog.executor.symbolic import execute
+
+        drawn = execute(blocks, size=size)
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    out = blocks.clone()
+    out[won] = cand[pick]
+    return out
+
+
+@torch.no_grad()
 def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                            drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a support drawn alone (not in a loop), :data:`C.THIN_SUPPORT` voxels thick
@@ -2171,7 +2216,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
     :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`merge_looped_boxes`,
+    :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
@@ -2203,6 +2248,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
+        b = backs_between_posts_as_one(b, size=size, drawn=d)
         b = merge_looped_boxes(b, size=size, drawn=d)
         b = merge_touching_copies(b, size=size, drawn=d)
         b = nest_shifted_copies(b, size=size, drawn=d)

@@ -12,7 +12,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
                                       grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
-                                      seats_under_backs_as_tops)
+                                      seats_under_backs_as_tops, backs_between_posts_as_one)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -1105,3 +1105,63 @@ def test_a_bar_written_as_a_shorter_bar_and_a_chair_beam_is_merged():
     # a beam of another height at the bar's end is a part of its own
     taller = _text(ARM_BARS.format(a1=-7, r1=9, beam=BEAM_LOOP.format(t=3)))
     assert torch.equal(merge_side_by_side_parts(taller), taller)
+
+
+BACK_CHAIR = """
+Draw(Top, Rectangle, P=(-5, 0, 0), G=(3, 6, 7))
+For(2, Translation, u=(0, 10, 0))
+  For(2, Translation, u=(0, 0, 12))
+    Draw(Leg, Cuboid, P=(-12, -6, -7), G=(7, 2, 2))
+  EndFor
+EndFor
+For(2, Translation, u=(0, 0, 12))
+  Draw(HorizontalBar, Cuboid, P=(-10, -4, -7), G=(1, 8, 2))
+EndFor
+{posts}
+Draw(Back, Cuboid, P=({h}, 5, {a2}), G=({t}, 1, {r2}, {tilt}))
+"""
+POSTS = "For(2, Translation, u=(0, 0, {step}))\n  Draw(Leg, Cuboid, P=(-2, 5, -7), G=({t}, 1, 2))\nEndFor"
+
+
+@pytest.mark.parametrize("a2, r2, step", [(-5, 10, 12), (-6, 12, 12), (-5, 11, 11)])
+def test_a_back_between_posts_of_its_height_is_written_whole(a2, r2, step):
+    # stream-14 shape 2596, stream-12 2004: a back decoded as two posts and a narrower
+    # back between them, touching or overlapping them
+    decoded = _text(BACK_CHAIR.format(posts=POSTS.format(step=step, t=15), h=-2, a2=a2, t=15, r2=r2, tilt=0))
+    label = _text(BACK_CHAIR.format(posts="", h=-2, a2=-7, t=15, r2=step + 2, tilt=0))
+    assert torch.equal(execute(decoded), execute(label))
+    assert torch.equal(backs_between_posts_as_one(decoded), label)
+    assert torch.equal(settle_programs(decoded), settle_programs(label))
+
+
+@pytest.mark.parametrize("posts, back", [
+    (POSTS.format(step=12, t=14), dict(h=-2, a2=-5, t=15, r2=10, tilt=0)),  # posts lower than the back
+    (POSTS.format(step=12, t=15), dict(h=-2, a2=-4, t=15, r2=8, tilt=0)),  # a gap between post and back
+    (POSTS.format(step=12, t=15), dict(h=-2, a2=-5, t=15, r2=10, tilt=2)),  # a tilted back
+    (POSTS.format(step=12, t=15).replace("Leg", "VerticalBoard"), dict(h=-2, a2=-5, t=15, r2=10, tilt=0)),
+])
+def test_backs_and_posts_that_do_not_draw_one_back_stay(posts, back):
+    program = _text(BACK_CHAIR.format(posts=posts, **back))
+    assert torch.equal(backs_between_posts_as_one(program), program)
+
+
+def test_a_back_reaching_into_the_rear_legs_ends_where_they_begin():
+    # stream-14 shape 4786: the back's a2 ends hidden inside the rear legs (posts up
+    # to the top of the back); templates end the back between them
+    legs = """Draw(Top, Rectangle, P=(0, 0, 0), G=(2, 5, 6))
+For(2, Translation, u=(0, 0, 6))
+  Draw(Leg, Cuboid, P=(-11, -5, -4), G=(11, 2, 2))
+EndFor
+For(2, Translation, u=(0, 0, 6))
+  Draw(Leg, Cuboid, P=(-11, 3, -4), G=(22, 2, 2))
+EndFor
+"""
+    decoded = _text(legs + "Draw(Back, Cuboid, P=(6, 4, -3), G=(5, 1, 6, 0))\n")
+    label = _text(legs + "Draw(Back, Cuboid, P=(6, 4, -2), G=(5, 1, 4, 0))\n")
+    assert torch.equal(execute(decoded), execute(label))
+    assert torch.equal(retract_hidden_ends(decoded), label)
+    assert torch.equal(settle_programs(decoded), settle_programs(label))
+    # hidden in an arm panel instead (a sofa's back, as its templates write it), it stays
+    panels = legs.replace("Leg, Cuboid, P=(-11, 3, -4), G=(22, 2, 2)", "Sideboard, Cuboid, P=(-11, 4, -4), G=(22, 1, 2)")
+    sofa = _text(panels + "Draw(Back, Cuboid, P=(6, 4, -3), G=(5, 1, 6, 0))\n")
+    assert torch.equal(retract_hidden_ends(sofa), sofa)
