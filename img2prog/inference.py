@@ -46,9 +46,8 @@ def load_generators(weights: str | os.PathLike | None = None, *, second: str | o
 
     first = load_generator(weights, device=device)
     if second is None:
-        second = SECOND_GENERATOR if weights is None and shipped_weights(SECOND_GENERATOR).is_file() else False
-        if second:
-            second = shipped_weights(second)
+        shipped = shipped_weights(SECOND_GENERATOR)
+        second = shipped if weights is None and shipped.is_file() else False
     if second is False:
         return first
     return GeneratorPair(first, load_generator(second, device=device)).eval()
