@@ -664,7 +664,6 @@ class ProgramGenerator(nn.Module):
         return blocks
 
 
-
 class GeneratorPair(nn.Module):
     """Two generators trained apart, inferring as one.
 
@@ -733,6 +732,7 @@ def from_spec(spec: tuple):
     if spec[0] == "pair":
         return GeneratorPair(ProgramGenerator(spec[1]), ProgramGenerator(spec[2]))
     return ProgramGenerator(spec[1])
+
 
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
     """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops), each
