@@ -62,9 +62,10 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
 
 
 def bench_train(*, what: str = "generator", steps: int = 5, batch: int | None = None, device=None,
-                seed: int = 0) -> dict:
-    """Seconds per training step of ``what`` (``generator`` or ``executor``), default
-    config: a batch drawn, forward, backward and optimiser step, as ``train`` runs them.
+                seed: int = 0, preset: str = "default") -> dict:
+    """Seconds per training step of ``what`` (``generator`` or ``executor``) with the
+    config ``preset`` (of ``img2prog train``): a batch drawn, forward, backward and
+    optimiser step, as ``train`` runs them.
 
     The precision is the one training picks (:func:`img2prog.core.precision.bf16_fast`;
     ``IMG2PROG_BF16=0/1`` forces it); ``cpu_hours_per_1000_steps`` counts wall time x
@@ -85,8 +86,10 @@ def bench_train(*, what: str = "generator", steps: int = 5, batch: int | None = 
         raise Img2ProgError(f"bench train: expected generator or executor, got {what!r}")
     if steps < 1:
         raise Img2ProgError(f"bench train: expected at least 1 step, got {steps}")
+    if preset not in PRESETS:
+        raise Img2ProgError(f"bench train: unknown preset {preset!r}: expected one of {', '.join(PRESETS)}")
     device = torch.device(device or "cpu")
-    cfg = PRESETS["default"]
+    cfg = PRESETS[preset]
     cfg = dataclasses.replace(cfg, seed=seed, **({"batch": batch} if batch else {}))
     torch.manual_seed(seed)
     task = Task(cfg, device)
@@ -105,7 +108,7 @@ def bench_train(*, what: str = "generator", steps: int = 5, batch: int | None = 
         times.append(time.perf_counter() - t0)
     per = float(np.median(times[1:]))
     threads = torch.get_num_threads()
-    return {"what": what, "batch": cfg.batch, "steps": steps, "device": str(device), "threads": threads,
+    return {"what": what, "preset": preset, "batch": cfg.batch, "steps": steps, "device": str(device), "threads": threads,
             "bf16": bool(cfg.bf16 and bf16_fast(device)), "cpu": platform.processor() or platform.machine(),
             "s_per_step": round(per, 3), "s_per_step_each": [round(t, 3) for t in times[1:]],
             "cpu_hours_per_1000_steps": round(per * threads * 1000 / 3600, 3) if device.type == "cpu" else None,

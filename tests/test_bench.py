@@ -14,8 +14,15 @@ def test_bench_train_times_the_default_config(monkeypatch, what):
     assert res["cpu_hours_per_1000_steps"] == pytest.approx(res["s_per_step"] * res["threads"] / 3.6, abs=1e-3)
 
 
+def test_bench_train_times_the_preset_asked_for(monkeypatch):
+    monkeypatch.setenv(ENV, "0")
+    res = bench_train(what="generator", steps=1, preset="tiny")
+    assert res["preset"] == "tiny" and res["batch"] == 4  # the tiny preset's batch
+
+
 @pytest.mark.parametrize("kw, msg", [({"what": "sketch"}, "expected generator or executor, got 'sketch'"),
-                                     ({"steps": 0}, "expected at least 1 step, got 0")])
+                                     ({"steps": 0}, "expected at least 1 step, got 0"),
+                                     ({"preset": "wide"}, "unknown preset 'wide': expected one of default, ")])
 def test_bench_train_bad_options(kw, msg):
     with pytest.raises(Img2ProgError, match=msg):
         bench_train(**kw)

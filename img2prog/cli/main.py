@@ -138,7 +138,7 @@ def cmd_bench(a) -> int:
         if a.threads:
             import torch
             torch.set_num_threads(a.threads)
-        print(json.dumps(bench_train(what=a.what[len("train-"):], steps=a.count or 5,
+        print(json.dumps(bench_train(what=a.what[len("train-"):], steps=a.count or 5, preset=a.preset,
                                      batch=(a.batch or [None])[0], device=_device(a.device), seed=a.seed)))
     else:
         from img2prog.cli.render_commands import bench_render
@@ -393,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "the 2.5D sketch estimator or the voxel head")
     t.add_argument("what", choices=["generator", "executor", "sketch", "voxel"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
-    t.add_argument("--preset", default="default", help="a named config (default, tiny)")
+    t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--steps", type=int)
     t.add_argument("--batch", type=int)
@@ -429,6 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core from 4 batches on)")
     b.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
     b.add_argument("--threads", type=int, help="train-*: torch CPU threads")
+    b.add_argument("--preset", default="default", help="train-*: the config of `img2prog train` to time")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--device")
     b.set_defaults(run=cmd_bench)

@@ -39,6 +39,9 @@ class GeneratorTrainConfig(TrainConfig):
 PRESETS = {
     "default": GeneratorTrainConfig(),
     "canonical": GeneratorTrainConfig(labels="canonical"),
+    # half the encoder's channels: a training step costs about 0.6x the default's
+    # (`img2prog bench train-generator --preset narrow`), for CPU-hour-bound runs
+    "narrow": GeneratorTrainConfig(model=GeneratorConfig(channels=(8, 16, 32))),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                  steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
