@@ -187,9 +187,15 @@ def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]
     return out
 
 
+PROGRESS_FILE = "infer-progress.json"
+"""What ``infer_folder`` has finished, batch by batch, and under which run key: what
+``resume`` continues from."""
+
+
 def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, device=None, batch_size: int = 64,
                  workers: int = 1, progress: bool = True, pictures: bool = True, refine: int = C.REFINE_SLOTS,
-                 polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS, settle: bool = True) -> list[dict]:
+                 polish: int = C.POLISH_ROUNDS, retry: int = C.RETRY_BLOCKS, settle: bool = True,
+                 resume: bool = False, log=None) -> list[dict]:
     """Infer programs for the shapes at ``src`` and write, into ``out``: ``programs.jsonl``,
     ``<name>.prog``, ``<name>.npz`` (executed voxels), ``<name>.png`` (input | execution)
     and ``metrics.json`` (per shape IoU, CD, EMD, stable, connected, and the means, also
@@ -197,7 +203,15 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     ``refine``, ``polish``, ``retry`` and ``settle`` as in
     :meth:`~img2prog.models.generator.ProgramGenerator.infer`; ``weights`` and
     ``second`` as in :func:`load_generators`; ``workers`` as in :func:`infer_batches`
-    (0: :func:`pool_size`)."""
+    (0: :func:`pool_size`).
+
+    After each batch, ``out/infer-progress.json`` records what it gave.  With
+    ``resume``, the batches recorded there are kept, not inferred again, where the run
+    is the same (the same input voxels in the same order, the same weights, batch
+    size, search and pictures: a run key over all of them; another is an
+    :class:`~img2prog.core.errors.InputError`), so a killed run ends with what an
+    uninterrupted one writes; ``log`` (a callable) hears how many shapes were kept.
+    """
     from tqdm import tqdm
 
     from img2prog.dsl.encoding import from_blocks
@@ -213,20 +227,26 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     model = load_generators(weights, second=second, device=device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows, lines = [], []
     chunks = [shapes[s:s + batch_size] for s in range(0, len(shapes), batch_size)]
+    search = {"refine": refine, "polish": polish, "retry": retry, "settle": settle}
+    key = _run_key(model, shapes, batch_size=batch_size, pictures=pictures, **search)
+    done = _resumed(out / PROGRESS_FILE, key) if resume else {}
+    if done and log is not None:
+        log(f"resuming {out}: {sum(len(c['rows']) for c in done.values())} of {len(shapes)} shape(s) done")
+    todo = [i for i in range(len(chunks)) if str(i) not in done]
 
     def batches():
-        for chunk in chunks:
-            x = torch.from_numpy(np.stack([v for _, v, _ in chunk])).float().unsqueeze(1)
+        for i in todo:
+            x = torch.from_numpy(np.stack([v for _, v, _ in chunks[i]])).float().unsqueeze(1)
             if model.cfg.grid != x.shape[-1]:  # a small-grid model (tests): max-pool the input
                 x = torch.nn.functional.adaptive_max_pool3d(x, model.cfg.grid)
             yield x > 0.5
 
-    workers = pool_size(workers, len(chunks))
-    bar = tqdm(total=len(shapes), desc="infer", unit="shape", disable=not progress)
-    for chunk, blocks in zip(chunks, infer_batches(model, batches(), workers=workers, refine=refine,
-                                                   polish=polish, retry=retry, settle=settle)):
+    workers = pool_size(workers, len(todo))
+    bar = tqdm(total=len(shapes), initial=len(shapes) - sum(len(chunks[i]) for i in todo), desc="infer",
+               unit="shape", disable=not progress)
+    for i, blocks in zip(todo, infer_batches(model, batches(), workers=workers, **search)):
+        chunk, rows, lines = chunks[i], [], []
         pred = execute(blocks).cpu().numpy()
         for (name, vox, folder), blk, p in zip(chunk, blocks.cpu().numpy(), pred):
             prog = from_blocks(blk)
@@ -241,8 +261,12 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
 
                 save_png(out / f"{name}.png", render_grid([vox, p], titles=[f"{name}: input",
                                                                             f"program (IoU {m['iou']:.3f})"]))
+        done[str(i)] = {"rows": rows, "lines": lines}  # after the batch's files: a kill redoes it whole
+        atomic_write_text(out / PROGRESS_FILE, json.dumps({"key": key, "batches": done}) + "\n")
         bar.update(len(chunk))
     bar.close()
+    rows = [r for i in range(len(chunks)) for r in done[str(i)]["rows"]]
+    lines = [ln for i in range(len(chunks)) for ln in done[str(i)]["lines"]]
     atomic_write_text(out / "programs.jsonl", "\n".join(lines) + "\n")
     report = {"shapes": rows, "mean": _means(rows)}
     folders = sorted({r["folder"] for r in rows})
@@ -250,6 +274,40 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
         report["by_folder"] = {f: _means([r for r in rows if r["folder"] == f]) for f in folders}
     atomic_write_text(out / "metrics.json", json.dumps(report, indent=1) + "\n")
     return rows
+
+
+def _run_key(model, shapes, **options) -> str:
+    """A hash of everything that decides ``infer_folder``'s output: the input voxels and
+    their names, in order, the weights (both generators of a pair) and the options."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps(options, sort_keys=True).encode())
+    for name, vox, folder in shapes:
+        h.update(json.dumps([name, folder, list(vox.shape)]).encode())
+        h.update(np.packbits(np.asarray(vox, bool)).tobytes())
+    for k, t in model.state_dict().items():
+        h.update(k.encode())
+        h.update(t.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _resumed(path: Path, key: str) -> dict:
+    """The batches a killed run recorded in ``path`` under run key ``key`` ({} when there
+    is no such file)."""
+    if not path.exists():
+        return {}
+    try:
+        state = json.loads(path.read_text())
+        batches = state["batches"]
+        ok = isinstance(batches, dict) and all(set(b) == {"rows", "lines"} for b in batches.values())
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"{path}: expected the progress file of `img2prog infer`, got unreadable content ({e})")
+    if not ok:
+        raise InputError(f"{path}: expected the progress file of `img2prog infer`, got other content")
+    if state.get("key") != key:
+        raise InputError(f"{path}: written by a run of other inputs, weights, batch size or search options; "
+                         "run without --resume to start over")
+    return batches
 
 
 def _means(rows: list[dict]) -> dict:

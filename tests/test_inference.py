@@ -287,3 +287,80 @@ def test_shipped_generator_rescues_shapes_misread_from_the_start(monkeypatch):
     monkeypatch.setattr(C, "RESCUE_BLOCKS", 0)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert float(iou_batch(target[:, 0] > 0, execute(got))) < C.RETRY_MIN_IOU
+
+
+def _killed_after(n: int):
+    """A stand-in for `infer_batches` that yields ``n`` batches, then dies as a killed run would."""
+    import img2prog.inference as inf
+
+    real = inf.infer_batches
+
+    def infer_batches(model, batches, **kw):
+        for i, out in enumerate(real(model, batches, **kw)):
+            if i == n:
+                raise KeyboardInterrupt
+            yield out
+    return infer_batches
+
+
+def test_infer_folder_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
+    import img2prog.inference as inf
+    from img2prog.data.shards import SampleSetConfig, write_sample_set
+
+    write_sample_set(tmp_path / "s", SampleSetConfig("chair", seed=4, count=5), progress=False)
+    kw = dict(weights=tiny_weights, batch_size=2, progress=False, pictures=False)
+    infer_folder(tmp_path / "s", tmp_path / "whole", **kw)
+    with monkeypatch.context() as m:
+        m.setattr(inf, "infer_batches", _killed_after(2))
+        with pytest.raises(KeyboardInterrupt):
+            infer_folder(tmp_path / "s", tmp_path / "cut", **kw)
+    assert not (tmp_path / "cut" / "metrics.json").exists()
+    assert len(json.loads((tmp_path / "cut" / inf.PROGRESS_FILE).read_text())["batches"]) == 2
+
+    seen, said = [], []
+    real = inf.infer_batches
+
+    def counting(model, batches, **k):
+        def each():
+            for x in batches:
+                seen.append(len(x))
+                yield x
+        return real(model, each(), **k)
+    monkeypatch.setattr(inf, "infer_batches", counting)
+    infer_folder(tmp_path / "s", tmp_path / "cut", resume=True, log=said.append, **kw)
+    assert seen == [1]  # only the last batch (5 shapes in batches of 2) is inferred again
+    assert said == [f"resuming {tmp_path / 'cut'}: 4 of 5 shape(s) done"]
+    for f in ("programs.jsonl", "metrics.json"):
+        assert (tmp_path / "cut" / f).read_text() == (tmp_path / "whole" / f).read_text()
+
+
+def test_resume_refuses_another_run_and_a_broken_progress_file(tmp_path, tiny_weights):
+    from img2prog.core.errors import InputError
+    from img2prog.data.shards import SampleSetConfig, write_sample_set
+    from img2prog.inference import PROGRESS_FILE
+
+    write_sample_set(tmp_path / "s", SampleSetConfig("table", seed=5, count=2), progress=False)
+    kw = dict(weights=tiny_weights, progress=False, pictures=False)
+    infer_folder(tmp_path / "s", tmp_path / "o", **kw)
+    with pytest.raises(InputError, match="written by a run of other inputs, weights, batch size or search options"):
+        infer_folder(tmp_path / "s", tmp_path / "o", resume=True, retry=0, **kw)
+    infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)  # the same run: nothing left to do
+    (tmp_path / "o" / PROGRESS_FILE).write_text('{"key": "x", "batches": [1]')
+    with pytest.raises(InputError, match=f"{PROGRESS_FILE}: expected the progress file of `img2prog infer`, got "
+                                         "unreadable content"):
+        infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
+    (tmp_path / "o" / PROGRESS_FILE).write_text('{"key": "x", "batches": {"0": {"rows": []}}}')
+    with pytest.raises(InputError, match="got other content"):
+        infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
+
+
+def test_infer_cli_resume(tmp_path, tiny_weights):
+    shape = tmp_path / "s.npy"
+    np.save(shape, np.zeros((32, 32, 32), bool) | (np.arange(32) < 6))
+    cmd = [sys.executable, "-m", "img2prog.cli.main", "infer", str(shape), "--out", str(tmp_path / "o"),
+           "--weights", str(tiny_weights), "--no-png", "--quiet"]
+    assert subprocess.run(cmd, capture_output=True, text=True, timeout=120).returncode == 0
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "resuming" in r.stderr and "1 of 1 shape(s) done" in r.stderr, r.stderr
+    r = subprocess.run(cmd + ["--resume", "--polish", "0"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "run without --resume" in r.stderr, r.stderr

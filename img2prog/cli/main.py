@@ -222,7 +222,7 @@ def cmd_infer(a) -> int:
     rows = infer_folder(a.shapes, a.out, weights=a.weights, second=_second(a), device=_device(a.device),
                         batch_size=a.batch_size,
                         workers=_workers(a.workers, auto=True), progress=not a.quiet, pictures=not a.no_png,
-                        **_search(a))
+                        resume=a.resume, log=lambda m: print(m, file=sys.stderr), **_search(a))
     ious = [r["iou"] for r in rows]
     print(f"{len(rows)} shape(s) -> {a.out}/ (mean IoU {sum(ious) / max(len(ious), 1):.3f}; see metrics.json)")
     folders = sorted({r["folder"] for r in rows})
@@ -363,6 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "from 4 batches on)")
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
+    i.add_argument("--resume", action="store_true",
+                   help="continue a killed run into OUT: batches it finished (OUT/infer-progress.json) are kept "
+                        "when inputs, weights, batch size and search are the same")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
     i.add_argument("--polish", type=int, metavar="R", help=POLISH_HELP)
     i.add_argument("--retry", type=int, metavar="B", help=RETRY_HELP)
