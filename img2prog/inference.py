@@ -285,6 +285,15 @@ def _run_key(model, shapes, **options) -> str:
     for name, vox, folder in shapes:
         h.update(json.dumps([name, folder, list(vox.shape)]).encode())
         h.update(np.packbits(np.asarray(vox, bool)).tobytes())
+    return model_digest(model, h)
+
+
+def model_digest(model: torch.nn.Module, h=None) -> str:
+    """sha256 of a model's state (names and bytes of every tensor; both generators of a
+    pair), continuing the hash ``h`` if given: what a resumed job checks it runs again."""
+    import hashlib
+
+    h = hashlib.sha256() if h is None else h
     for k, t in model.state_dict().items():
         h.update(k.encode())
         h.update(t.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())

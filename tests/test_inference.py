@@ -364,3 +364,49 @@ def test_infer_cli_resume(tmp_path, tiny_weights):
     assert r.returncode == 0 and "resuming" in r.stderr and "1 of 1 shape(s) done" in r.stderr, r.stderr
     r = subprocess.run(cmd + ["--resume", "--polish", "0"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "run without --resume" in r.stderr, r.stderr
+
+
+def test_evaluate_generator_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
+    import img2prog.inference as inf
+    from img2prog.core.errors import InputError
+    from img2prog.training.generator import evaluate_generator
+
+    model = inf.load_generator(tiny_weights)
+    kw = dict(count=12, batch=4, refine=2, polish=1)
+    whole = evaluate_generator(model, progress_file=tmp_path / "whole", **kw)
+    assert json.loads((tmp_path / "whole").read_text())["batches"] == 3
+    with monkeypatch.context() as m:
+        m.setattr(inf, "infer_batches", _killed_after(2))
+        with pytest.raises(KeyboardInterrupt):
+            evaluate_generator(model, progress_file=tmp_path / "cut", **kw)
+    assert json.loads((tmp_path / "cut").read_text())["batches"] == 2
+    seen, real = [], inf.infer_batches
+
+    def counting(model, batches, **k):
+        def each():
+            for x in batches:
+                seen.append(len(x))
+                yield x
+        return real(model, each(), **k)
+    with monkeypatch.context() as m:
+        m.setattr(inf, "infer_batches", counting)
+        assert evaluate_generator(model, progress_file=tmp_path / "cut", resume=True, **kw) == whole
+    assert seen == [4]  # the third batch alone
+    with pytest.raises(InputError, match="written by an evaluation of other weights, stream or search options"):
+        evaluate_generator(model, progress_file=tmp_path / "cut", resume=True, **{**kw, "polish": 0})
+    (tmp_path / "cut").write_text('{"key": 1, "batches": 2, "stats": {"all": {}}}')
+    with pytest.raises(InputError, match="expected the progress file of `img2prog evaluate generator`, got other"):
+        evaluate_generator(model, progress_file=tmp_path / "cut", resume=True, **kw)
+
+
+def test_evaluate_cli_resume(tmp_path, tiny_weights):
+    base = [sys.executable, "-m", "img2prog.cli.main", "evaluate"]
+    out = tmp_path / "r.json"
+    gen = base + ["generator", "--weights", str(tiny_weights), "--count", "4", "--quiet", "--workers", "1"]
+    r = subprocess.run(gen + ["--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip() == "img2prog evaluate: error: --resume needs --json PATH: the " \
+                                                      "running counts are kept beside it", r.stderr
+    r = subprocess.run(gen + ["--json", str(out), "--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and out.is_file() and not (tmp_path / "r.json.progress").exists(), r.stderr
+    r = subprocess.run(base + ["executor", "--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--resume is an option of `evaluate generator`" in r.stderr, r.stderr

@@ -158,13 +158,19 @@ def cmd_evaluate(a) -> int:
         from img2prog.inference import load_generators, second_of
         from img2prog.training.generator import evaluate_generator
 
+        if a.resume and a.json is None:
+            raise InputError("--resume needs --json PATH: the running counts are kept beside it")
         model = load_generators(a.weights, second=_second(a), device=dev)
         search = _search(a)
         second = str(a.second) if a.second else "shipped" if second_of(model) else None
+        kept = None if a.json is None else _progress_path(a.json)
         res = {**search, "second": second, **evaluate_generator(model, count=a.count or 5000, seed=a.seed, device=dev,
                                                                 progress=not a.quiet,
-                                                                workers=_workers(a.workers, auto=True), **search)}
+                                                                workers=_workers(a.workers, auto=True),
+                                                                progress_file=kept, resume=a.resume, **search)}
     else:
+        if a.resume:
+            raise InputError("--resume is an option of `evaluate generator`")
         for opt in ("refine", "polish", "retry"):
             if getattr(a, opt) is not None:
                 raise InputError(f"--{opt} is an option of `evaluate generator`")
@@ -183,7 +189,14 @@ def cmd_evaluate(a) -> int:
         from img2prog.io.atomic import atomic_write_text
 
         atomic_write_text(a.json, text + "\n")
+        if a.what == "generator":
+            _progress_path(a.json).unlink(missing_ok=True)  # the result is written: nothing to resume
     return 0
+
+
+def _progress_path(json_path: Path) -> Path:
+    """Where `evaluate generator --json PATH` keeps its running counts: PATH.progress."""
+    return json_path.with_name(json_path.name + ".progress")
 
 
 def _search(a) -> dict:
@@ -379,7 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
     _second_options(ev, "generator: ")
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
     ev.add_argument("--seed", type=int, default=C.EVAL_SEED, help="held-out stream (training never uses it)")
-    ev.add_argument("--json", type=Path, help="also write the result here")
+    ev.add_argument("--json", type=Path, help="also write the result here (generator: the running counts go to "
+                    "PATH.progress until it is written)")
+    ev.add_argument("--resume", action="store_true",
+                    help="generator: continue a killed evaluation from PATH.progress of its --json PATH "
+                         "(the same weights, stream and search)")
     ev.add_argument("--refine", type=int, metavar="K", help="generator: " + REFINE_HELP)
     ev.add_argument("--polish", type=int, metavar="R", help="generator: " + POLISH_HELP)
     ev.add_argument("--retry", type=int, metavar="B", help="generator: " + RETRY_HELP)

@@ -7,6 +7,8 @@ blocks are encoded, the encoder runs channels_last, in bf16 autocast where the C
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,7 +54,8 @@ PRESETS = {
 def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int = C.EVAL_SEED,
                        categories=("table", "chair"), batch: int = 250, device=None,
                        progress: bool = False, refine: int = 0,
-                       polish: int = 0, retry: int = 0, settle: bool = True, workers: int = 1) -> dict:
+                       polish: int = 0, retry: int = 0, settle: bool = True, workers: int = 1,
+                       progress_file: str | Path | None = None, resume: bool = False) -> dict:
     """Greedy decoding on ``count`` held-out template shapes (an even mix of
     ``categories``, sample i from ``default_rng([seed, i])``).
 
@@ -68,6 +71,12 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     ``polish``, ``retry`` and ``settle`` as in :meth:`ProgramGenerator.infer`; ``workers``
     as in :func:`img2prog.inference.infer_batches` (the same figures; 0:
     :func:`~img2prog.inference.pool_size`).
+
+    With ``progress_file``, the running counts are written there after each batch; with
+    ``resume`` too, a run killed before its end goes on from the counts recorded there
+    (for the same model, stream and options: a hash of them; another is an
+    :class:`~img2prog.core.errors.InputError`) and gives the figures of an
+    uninterrupted run.
     """
     from tqdm import tqdm
 
@@ -75,6 +84,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.inference import infer_batches, pool_size
+    from img2prog.io.atomic import atomic_write_text
     from img2prog.metrics.shape import iou_batch
 
     device = torch.device(device or next(model.parameters()).device)
@@ -84,7 +94,16 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     raw, cats = sample_blocks({c: 1.0 for c in categories}, count, seed, settle=False)
     keys = ("n", "exact", "exact_in_order", "voxel_exact", "tok_ok", "tok_n", "iou", "relabelled")
     stats = {c: dict.fromkeys(keys, 0) for c in ["all", *categories]}
-    starts = range(0, count, batch)
+    run_key, done = None, 0  # batches counted
+    if progress_file is not None:
+        from img2prog.inference import model_digest
+
+        options = {"count": count, "seed": seed, "categories": list(categories), "batch": batch, "refine": refine,
+                   "polish": polish, "retry": retry, "settle": settle, "grid": N}
+        run_key = model_digest(model, hashlib.sha256(json.dumps(options, sort_keys=True).encode()))
+        if resume:
+            stats, done = _resumed_counts(Path(progress_file), run_key, stats) or (stats, 0)
+    starts = range(done * batch, count, batch)
     labelled = []  # (template, label, target) per batch, made ahead of the inference that needs them
 
     def targets():
@@ -124,6 +143,9 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                 st["tok_n"] += int(tok_n[i])
                 st["iou"] += float(ious[i])
                 st["relabelled"] += int(relabelled[i])
+        done += 1
+        if progress_file is not None:
+            atomic_write_text(progress_file, json.dumps({"key": run_key, "batches": done, "stats": stats}) + "\n")
     model.train(was)
     out = {}
     for key, st in stats.items():
@@ -133,6 +155,29 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                     "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n,
                     "labels_settled": st["relabelled"] / n}
     return out
+
+
+def _resumed_counts(path: Path, key: str, empty: dict):
+    """(counts, batches done) that a killed ``evaluate_generator`` left in ``path`` under
+    the hash ``key``; None when there is no such file."""
+    from img2prog.core.errors import InputError
+
+    if not path.exists():
+        return None
+    try:
+        state = json.loads(path.read_text())
+        stats, done = state["stats"], state["batches"]
+        ok = isinstance(done, int) and stats.keys() == empty.keys() and all(
+            v.keys() == empty[c].keys() for c, v in stats.items())
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"{path}: expected the progress file of `img2prog evaluate generator`, got unreadable "
+                         f"content ({e})")
+    if not ok:
+        raise InputError(f"{path}: expected the progress file of `img2prog evaluate generator`, got other content")
+    if state.get("key") != key:
+        raise InputError(f"{path}: written by an evaluation of other weights, stream or search options; "
+                         "run without --resume to start over")
+    return stats, done
 
 
 class _GeneratorTask:
