@@ -219,6 +219,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     from img2prog.dsl.text import format_program
     from img2prog.executor.symbolic import execute
     from img2prog.io.atomic import atomic_write_text
+    from img2prog.io.progress import write_progress
     from img2prog.io.voxels import save_voxels
     from img2prog.metrics.shape import shape_metrics
 
@@ -262,7 +263,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
                 save_png(out / f"{name}.png", render_grid([vox, p], titles=[f"{name}: input",
                                                                             f"program (IoU {m['iou']:.3f})"]))
         done[str(i)] = {"rows": rows, "lines": lines}  # after the batch's files: a kill redoes it whole
-        atomic_write_text(out / PROGRESS_FILE, json.dumps({"key": key, "batches": done}) + "\n")
+        write_progress(out / PROGRESS_FILE, key, batches=done)
         bar.update(len(chunk))
     bar.close()
     rows = [r for i in range(len(chunks)) for r in done[str(i)]["rows"]]
@@ -303,20 +304,15 @@ def model_digest(model: torch.nn.Module, h=None) -> str:
 def _resumed(path: Path, key: str) -> dict:
     """The batches a killed run recorded in ``path`` under run key ``key`` ({} when there
     is no such file)."""
-    if not path.exists():
-        return {}
-    try:
-        state = json.loads(path.read_text())
-        batches = state["batches"]
-        ok = isinstance(batches, dict) and all(set(b) == {"rows", "lines"} for b in batches.values())
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise InputError(f"{path}: expected the progress file of `img2prog infer`, got unreadable content ({e})")
-    if not ok:
-        raise InputError(f"{path}: expected the progress file of `img2prog infer`, got other content")
-    if state.get("key") != key:
-        raise InputError(f"{path}: written by a run of other inputs, weights, batch size or search options; "
-                         "run without --resume to start over")
-    return batches
+    from img2prog.io.progress import read_progress
+
+    def valid(state):
+        b = state["batches"]
+        return isinstance(b, dict) and all(set(v) == {"rows", "lines"} for v in b.values())
+
+    state = read_progress(path, key, command="img2prog infer", valid=valid,
+                          differs="a run of other inputs, weights, batch size or search options")
+    return {} if state is None else state["batches"]
 
 
 def _means(rows: list[dict]) -> dict:

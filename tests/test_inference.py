@@ -303,6 +303,21 @@ def _killed_after(n: int):
     return infer_batches
 
 
+def _counting(seen: list):
+    """A stand-in for `infer_batches` that notes the size of each batch it is given."""
+    import img2prog.inference as inf
+
+    real = inf.infer_batches
+
+    def infer_batches(model, batches, **kw):
+        def each():
+            for x in batches:
+                seen.append(len(x))
+                yield x
+        return real(model, each(), **kw)
+    return infer_batches
+
+
 def test_infer_folder_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
     import img2prog.inference as inf
     from img2prog.data.shards import SampleSetConfig, write_sample_set
@@ -318,15 +333,7 @@ def test_infer_folder_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
     assert len(json.loads((tmp_path / "cut" / inf.PROGRESS_FILE).read_text())["batches"]) == 2
 
     seen, said = [], []
-    real = inf.infer_batches
-
-    def counting(model, batches, **k):
-        def each():
-            for x in batches:
-                seen.append(len(x))
-                yield x
-        return real(model, each(), **k)
-    monkeypatch.setattr(inf, "infer_batches", counting)
+    monkeypatch.setattr(inf, "infer_batches", _counting(seen))
     infer_folder(tmp_path / "s", tmp_path / "cut", resume=True, log=said.append, **kw)
     assert seen == [1]  # only the last batch (5 shapes in batches of 2) is inferred again
     assert said == [f"resuming {tmp_path / 'cut'}: 4 of 5 shape(s) done"]
@@ -380,16 +387,9 @@ def test_evaluate_generator_resumes_a_killed_run(tmp_path, tiny_weights, monkeyp
         with pytest.raises(KeyboardInterrupt):
             evaluate_generator(model, progress_file=tmp_path / "cut", **kw)
     assert json.loads((tmp_path / "cut").read_text())["batches"] == 2
-    seen, real = [], inf.infer_batches
-
-    def counting(model, batches, **k):
-        def each():
-            for x in batches:
-                seen.append(len(x))
-                yield x
-        return real(model, each(), **k)
+    seen = []
     with monkeypatch.context() as m:
-        m.setattr(inf, "infer_batches", counting)
+        m.setattr(inf, "infer_batches", _counting(seen))
         assert evaluate_generator(model, progress_file=tmp_path / "cut", resume=True, **kw) == whole
     assert seen == [4]  # the third batch alone
     with pytest.raises(InputError, match="written by an evaluation of other weights, stream or search options"):

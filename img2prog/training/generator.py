@@ -84,7 +84,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.inference import infer_batches, pool_size
-    from img2prog.io.atomic import atomic_write_text
+    from img2prog.io.progress import write_progress
     from img2prog.metrics.shape import iou_batch
 
     device = torch.device(device or next(model.parameters()).device)
@@ -145,7 +145,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                 st["relabelled"] += int(relabelled[i])
         done += 1
         if progress_file is not None:
-            atomic_write_text(progress_file, json.dumps({"key": run_key, "batches": done, "stats": stats}) + "\n")
+            write_progress(progress_file, run_key, batches=done, stats=stats)
     model.train(was)
     out = {}
     for key, st in stats.items():
@@ -160,24 +160,16 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
 def _resumed_counts(path: Path, key: str, empty: dict):
     """(counts, batches done) that a killed ``evaluate_generator`` left in ``path`` under
     the hash ``key``; None when there is no such file."""
-    from img2prog.core.errors import InputError
+    from img2prog.io.progress import read_progress
 
-    if not path.exists():
-        return None
-    try:
-        state = json.loads(path.read_text())
-        stats, done = state["stats"], state["batches"]
-        ok = isinstance(done, int) and stats.keys() == empty.keys() and all(
+    def valid(state):
+        stats = state["stats"]
+        return isinstance(state["batches"], int) and stats.keys() == empty.keys() and all(
             v.keys() == empty[c].keys() for c, v in stats.items())
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise InputError(f"{path}: expected the progress file of `img2prog evaluate generator`, got unreadable "
-                         f"content ({e})")
-    if not ok:
-        raise InputError(f"{path}: expected the progress file of `img2prog evaluate generator`, got other content")
-    if state.get("key") != key:
-        raise InputError(f"{path}: written by an evaluation of other weights, stream or search options; "
-                         "run without --resume to start over")
-    return stats, done
+
+    state = read_progress(path, key, command="img2prog evaluate generator", valid=valid,
+                          differs="an evaluation of other weights, stream or search options")
+    return None if state is None else (state["stats"], state["batches"])
 
 
 class _GeneratorTask:
