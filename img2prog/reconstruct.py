@@ -156,7 +156,8 @@ def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) 
 
 def write_reconstruction(result: dict, out: str | os.PathLike, *, extra: dict | None = None) -> dict:
     """Write ``depth.png``, ``normals.png``, ``silhouette.png``, ``voxels.npz`` (key
-    ``voxels`` bool, threshold 0.5, program frame; ``prob`` float16), ``mesh.obj``,
+    ``voxels`` bool, threshold 0.5, program frame; ``prob`` float32, the probabilities
+    themselves: what a resumed Pix3D run scores again), ``mesh.obj``,
     ``summary.png`` and ``info.json`` into ``out``; returns the info."""
     from img2prog.executor.mesh import export_mesh, voxels_to_mesh
     from img2prog.io.atomic import atomic_path, atomic_write_text, ensure_folder
@@ -171,7 +172,7 @@ def write_reconstruction(result: dict, out: str | os.PathLike, *, extra: dict | 
     occ = result["voxels"] >= 0.5
     with atomic_path(out / "voxels.npz") as tmp:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, voxels=occ, prob=result["voxels"].astype(np.float16))
+            np.savez_compressed(f, voxels=occ, prob=np.asarray(result["voxels"], np.float32))
     if occ.any():
         export_mesh(voxels_to_mesh(occ), out / "mesh.obj")
     save_png(out / "summary.png", summary_picture(result, title=(extra or {}).get("name")))
@@ -232,24 +233,44 @@ def pix3d_scores(preds: list[np.ndarray], targets: list[np.ndarray], *,
     return {"iou": best[0], "threshold": best[1], "cd": mean("cd"), "emd": mean("emd"), "per_shape": rows}
 
 
+PIX3D_PROGRESS_FILE = "reconstruct-progress.json"
+"""How many entries ``reconstruct_pix3d`` has written, and under which run key: what
+``resume`` continues from."""
+
+
 def reconstruct_pix3d(stage: ImageStage, json_path: str | os.PathLike, out: str | os.PathLike, *,
-                      progress: bool = True, write: bool = True) -> dict:
+                      progress: bool = True, write: bool = True, resume: bool = False, log=None) -> dict:
     """Every entry of a ``pix3d.json``: crop by its bbox, use its mask, reconstruct, and
     score against its ``voxel.mat`` (program frame, :func:`pix3d_scores`).  Writes one
-    folder per entry (``out/<category>/<image stem>/``) and ``out/results.json``."""
+    folder per entry (``out/<category>/<image stem>/``) and ``out/results.json``.
+
+    With ``write``, ``out/reconstruct-progress.json`` counts the entries written so far
+    (their folders hold all a score needs: ``voxels.npz``'s probabilities, ``info.json``).
+    With ``resume`` too, those entries are read back, not reconstructed again, where the
+    run is the same (the same ``pix3d.json`` and weights: a run key over both; another is
+    an :class:`~img2prog.core.errors.InputError`), so a killed run ends with what an
+    uninterrupted one writes; ``log`` (a callable) hears how many were kept."""
     from tqdm import tqdm
 
     from img2prog.io.atomic import atomic_write_text
+    from img2prog.io.progress import write_progress
     from img2prog.io.voxels import load_shape, load_pix3d_entries
 
+    if resume and not write:
+        raise ValueError("reconstruct_pix3d: resume needs write (a resumed run reads back what it wrote)")
     entries = load_pix3d_entries(json_path)
     if not entries:
         raise InputError(f"{json_path}: no entries")
     out = Path(out)
+    run_key = _pix3d_run_key(stage, json_path) if write else None
+    done = _pix3d_resumed(out / PIX3D_PROGRESS_FILE, run_key, len(entries)) if resume else 0
+    if done and log is not None:
+        log(f"resuming {out}: {done} of {len(entries)} photo(s) done")
     rows, preds, gts, cats = [], [], [], []
-    for e in tqdm(entries, desc="reconstruct", unit="photo", disable=not progress):
-        res = reconstruct_photo(stage, e.img, mask=e.mask, bbox=e.bbox)
+    bar = tqdm(entries, desc="reconstruct", unit="photo", disable=not progress)
+    for i, e in enumerate(bar):
         name = f"{e.category}/{Path(e.img).stem}"
+        res = _written_entry(out / name) if i < done else reconstruct_photo(stage, e.img, mask=e.mask, bbox=e.bbox)
         row = {"name": name, "image": str(e.img), "category": e.category, "mask_source": res["mask_source"],
                "truncated": e.truncated, "occluded": e.occluded}
         if e.voxel is not None and Path(e.voxel).is_file():
@@ -257,9 +278,10 @@ def reconstruct_pix3d(stage: ImageStage, json_path: str | os.PathLike, out: str 
             gts.append(load_shape(e.voxel).astype(np.float32))
             cats.append(e.category)
             row["scored"] = True
-        if write:
+        if write and i >= done:
             write_reconstruction(res, out / name, extra={"name": name, "pix3d": "Pix3D (Sun et al., CVPR 2018), "
                                                                             "CC BY 4.0"})
+            write_progress(out / PIX3D_PROGRESS_FILE, run_key, photos=i + 1)  # after the entry's files
         rows.append(row)
     result = {"source": str(json_path), "attribution": "Pix3D (Sun et al., CVPR 2018), CC BY 4.0", "photos": rows}
     if preds:
@@ -279,3 +301,47 @@ def reconstruct_pix3d(stage: ImageStage, json_path: str | os.PathLike, out: str 
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "results.json", json.dumps(result, indent=1) + "\n")
     return result
+
+
+def _pix3d_run_key(stage: ImageStage, json_path) -> str:
+    """A hash of what decides ``reconstruct_pix3d``'s output: the ``pix3d.json`` (its
+    path and bytes) and both networks' weights."""
+    import hashlib
+
+    from img2prog.inference import model_digest
+
+    h = hashlib.sha256(str(Path(json_path).resolve()).encode())
+    h.update(Path(json_path).read_bytes())
+    h.update(model_digest(stage.sketch).encode())
+    return model_digest(stage.head, h)
+
+
+def _pix3d_resumed(path: Path, key: str, count: int) -> int:
+    """How many entries a killed ``reconstruct_pix3d`` recorded in ``path`` under run key
+    ``key`` (0 when there is no such file)."""
+    from img2prog.io.progress import read_progress
+
+    def valid(state):
+        n = state["photos"]
+        return isinstance(n, int) and 0 <= n <= count
+
+    state = read_progress(path, key, command="img2prog reconstruct --pix3d", valid=valid,
+                          differs="a run of another pix3d.json or other weights")
+    return 0 if state is None else state["photos"]
+
+
+def _written_entry(folder: Path) -> dict:
+    """What a resumed Pix3D run needs of an entry written before: its voxel
+    probabilities and mask source."""
+    try:
+        with np.load(folder / "voxels.npz") as z:
+            prob = z["prob"]
+        info = json.loads((folder / "info.json").read_text())
+        source = info["mask_source"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{folder}: recorded as done, but its voxels.npz / info.json cannot be read ({e}); "
+                         f"run without --resume to start over")
+    if prob.dtype != np.float32 or prob.ndim != 3:
+        raise InputError(f"{folder}/voxels.npz: expected float32 (N, N, N) probabilities, got {prob.dtype} "
+                         f"{prob.shape}; run without --resume to start over")
+    return {"voxels": prob, "mask_source": source}

@@ -34,9 +34,12 @@ def cmd_reconstruct(a) -> int:
         raise InputError("give either IMAGE or --pix3d pix3d.json")
     if a.pix3d is not None and a.mask is not None:
         raise InputError("--mask goes with IMAGE; a --pix3d entry brings its own mask")
+    if a.resume and a.pix3d is None:
+        raise InputError("--resume goes with --pix3d (one photo is one step: run it again)")
     stage = _stage(a)
     if a.pix3d is not None:
-        res = reconstruct_pix3d(stage, a.pix3d, a.out, progress=not a.quiet)
+        res = reconstruct_pix3d(stage, a.pix3d, a.out, progress=not a.quiet, resume=a.resume,
+                                log=None if a.quiet else print)
         for row in res["photos"]:
             score = f" IoU {_fmt(row.get('iou'))} CD {_fmt(row.get('cd'))}" if row.get("scored") else ""
             print(f"{row['name']}: mask {row['mask_source']}{score} -> {a.out}/{row['name']}/")
@@ -149,6 +152,8 @@ def add_parsers(sub) -> None:
     r.add_argument("--mask", type=Path, help="the object's mask (same size as the photo)")
     r.add_argument("--pix3d", type=Path, help="a pix3d.json: run (and score) every entry")
     r.add_argument("--out", required=True, type=Path, help="output folder")
+    r.add_argument("--resume", action="store_true",
+                   help="with --pix3d: keep the entries a killed run wrote into OUT (same pix3d.json and weights)")
     _weights_options(r)
     r.set_defaults(run=cmd_reconstruct)
 

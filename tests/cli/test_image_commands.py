@@ -98,7 +98,7 @@ def _check_outputs(out, *, source, image_size):
         assert set(z.files) == {"voxels", "prob"}
         vox, prob = z["voxels"], z["prob"]
     assert vox.dtype == bool and vox.shape == (N, N, N)
-    assert prob.dtype == np.float16 and prob.shape == (N, N, N) and 0 <= prob.min() and prob.max() <= 1
+    assert prob.dtype == np.float32 and prob.shape == (N, N, N) and 0 <= prob.min() and prob.max() <= 1
     assert np.array_equal(vox, prob >= 0.5)
     assert info["voxels_on"] == int(vox.sum())
     assert (out / "mesh.obj").is_file() == bool(vox.any()) == (info["mesh"] == "mesh.obj")
@@ -328,6 +328,71 @@ def test_reconstruct_pix3d(pix3d_root, weights, tmp_path, capsys):
     assert {c: s["photos"] for c, s in res["by_category"].items()} == {"bed": 3, "chair": 1}
     assert res["by_category"]["chair"]["iou"] == pytest.approx(rows[3]["iou"])
     assert out.count("mask given") == 4 and "4 photo(s) scored against their voxel.mat" in out
+
+
+def _dies_after(n: int, calls: list):
+    """A stand-in for `reconstruct_photo` that notes each call and dies, as a killed run
+    would, at call ``n`` (never for n < 0)."""
+    import img2prog.reconstruct as rec
+
+    real = rec.reconstruct_photo
+
+    def reconstruct_photo(*args, **kw):
+        if len(calls) == n:
+            raise KeyboardInterrupt
+        calls.append(args[1])
+        return real(*args, **kw)
+    return reconstruct_photo
+
+
+def test_reconstruct_pix3d_resume(pix3d_root, weights, tmp_path, capsys, monkeypatch):
+    import img2prog.reconstruct as rec
+
+    args = ["reconstruct", "--pix3d", pix3d_root / "pix3d.json", *_w(weights, voxel="voxel_all")]
+    code, _, err = run(capsys, *args, "--out", tmp_path / "whole", "--quiet")
+    assert code == 0, err
+    with monkeypatch.context() as m:
+        m.setattr(rec, "reconstruct_photo", _dies_after(2, []))
+        code, _, err = run(capsys, *args, "--out", tmp_path / "cut", "--quiet")
+    assert code == 130 and "interrupted" in err
+    assert not (tmp_path / "cut" / "results.json").exists()
+    assert json.loads((tmp_path / "cut" / rec.PIX3D_PROGRESS_FILE).read_text())["photos"] == 2
+
+    calls = []
+    monkeypatch.setattr(rec, "reconstruct_photo", _dies_after(-1, calls))
+    code, out, err = run(capsys, *args, "--out", tmp_path / "cut", "--resume")
+    assert code == 0, err
+    assert len(calls) == 2 and out.startswith(f"resuming {tmp_path / 'cut'}: 2 of 4 photo(s) done\n")
+    whole, cut = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("whole", "cut"))
+    assert cut == whole  # the scores too: the probabilities read back are the ones computed
+
+    # run again with --resume: nothing left to do, the same results
+    code, _, err = run(capsys, *args, "--out", tmp_path / "cut", "--resume", "--quiet")
+    assert code == 0 and len(calls) == 2, err
+    assert json.loads((tmp_path / "cut" / "results.json").read_text()) == whole
+
+
+@pytest.mark.parametrize("case, message", [
+    ("other weights", "reconstruct-progress.json: written by a run of another pix3d.json or other weights; "
+                      "run without --resume to start over"),
+    ("lost entry", "bed/0001: recorded as done, but its voxels.npz / info.json cannot be read"),
+    ("foreign file", "reconstruct-progress.json: expected the progress file of `img2prog reconstruct --pix3d`, "
+                     "got other content"),
+    ("no --pix3d", "--resume goes with --pix3d"),
+])
+def test_reconstruct_pix3d_resume_bad(case, message, pix3d_root, weights, tmp_path, capsys):
+    args = ["reconstruct", "--pix3d", pix3d_root / "pix3d.json", "--out", tmp_path / "p", "--quiet"]
+    code, _, err = run(capsys, *args, *_w(weights, voxel="voxel_all"))
+    assert code == 0, err
+    if case == "lost entry":
+        (tmp_path / "p" / "bed" / "0001" / "voxels.npz").unlink()
+    if case == "foreign file":
+        (tmp_path / "p" / "reconstruct-progress.json").write_text(json.dumps({"key": "x", "photos": "all"}))
+    if case == "no --pix3d":
+        args = ["reconstruct", tmp_path / "photo.png", "--out", tmp_path / "q"]
+    code, _, err = run(capsys, *args, "--resume", *_w(weights, voxel="voxel_none" if case == "other weights" else "voxel_all"))
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert message in err
 
 
 def _one_entry_json(pix3d_root, tmp_path):
