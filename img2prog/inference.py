@@ -187,9 +187,9 @@ def find_shapes(src: str | os.PathLike, *, folders: bool = False) -> list[tuple]
     return out
 
 
-PROGRESS_FILE = "infer-progress.json"
-"""What ``infer_folder`` has finished, batch by batch, and under which run key: what
-``resume`` continues from."""
+PROGRESS_FILE = "infer-progress.jsonl"
+"""What ``infer_folder`` has finished, one line per batch after a line with the run key
+(:func:`img2prog.io.progress.read_log`): what ``resume`` continues from."""
 
 
 def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, device=None, batch_size: int = 64,
@@ -205,7 +205,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     ``second`` as in :func:`load_generators`; ``workers`` as in :func:`infer_batches`
     (0: :func:`pool_size`).
 
-    After each batch, ``out/infer-progress.json`` records what it gave.  With
+    After each batch, a line of ``out/infer-progress.jsonl`` records what it gave.  With
     ``resume``, the batches recorded there are kept, not inferred again, where the run
     is the same (the same input voxels in the same order, the same weights, batch
     size, search and pictures: a run key over all of them; another is an
@@ -219,7 +219,7 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     from img2prog.dsl.text import format_program
     from img2prog.executor.symbolic import execute
     from img2prog.io.atomic import atomic_write_text
-    from img2prog.io.progress import write_progress
+    from img2prog.io.progress import append_log, start_log
     from img2prog.io.voxels import save_voxels
     from img2prog.metrics.shape import shape_metrics
 
@@ -231,10 +231,13 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
     chunks = [shapes[s:s + batch_size] for s in range(0, len(shapes), batch_size)]
     search = {"refine": refine, "polish": polish, "retry": retry, "settle": settle}
     key = _run_key(model, shapes, batch_size=batch_size, pictures=pictures, **search)
-    done = _resumed(out / PROGRESS_FILE, key) if resume else {}
+    done = _resumed(out / PROGRESS_FILE, key) if resume else None
+    if done is None:  # a fresh log
+        start_log(out / PROGRESS_FILE, key)
+        done = {}
     if done and log is not None:
         log(f"resuming {out}: {sum(len(c['rows']) for c in done.values())} of {len(shapes)} shape(s) done")
-    todo = [i for i in range(len(chunks)) if str(i) not in done]
+    todo = [i for i in range(len(chunks)) if i not in done]
 
     def batches():
         for i in todo:
@@ -262,12 +265,12 @@ def infer_folder(src, out: str | os.PathLike, *, weights=None, second=None, devi
 
                 save_png(out / f"{name}.png", render_grid([vox, p], titles=[f"{name}: input",
                                                                             f"program (IoU {m['iou']:.3f})"]))
-        done[str(i)] = {"rows": rows, "lines": lines}  # after the batch's files: a kill redoes it whole
-        write_progress(out / PROGRESS_FILE, key, batches=done)
+        done[i] = {"rows": rows, "lines": lines}  # after the batch's files: a kill redoes it whole
+        append_log(out / PROGRESS_FILE, {"batch": i, **done[i]})
         bar.update(len(chunk))
     bar.close()
-    rows = [r for i in range(len(chunks)) for r in done[str(i)]["rows"]]
-    lines = [ln for i in range(len(chunks)) for ln in done[str(i)]["lines"]]
+    rows = [r for i in range(len(chunks)) for r in done[i]["rows"]]
+    lines = [ln for i in range(len(chunks)) for ln in done[i]["lines"]]
     atomic_write_text(out / "programs.jsonl", "\n".join(lines) + "\n")
     report = {"shapes": rows, "mean": _means(rows)}
     folders = sorted({r["folder"] for r in rows})
@@ -301,18 +304,17 @@ def model_digest(model: torch.nn.Module, h=None) -> str:
     return h.hexdigest()
 
 
-def _resumed(path: Path, key: str) -> dict:
-    """The batches a killed run recorded in ``path`` under run key ``key`` ({} when there
-    is no such file)."""
-    from img2prog.io.progress import read_progress
+def _resumed(path: Path, key: str) -> dict | None:
+    """The batches a killed run recorded in the log ``path`` under run key ``key``, by
+    batch index (None when there is no such file)."""
+    from img2prog.io.progress import read_log
 
-    def valid(state):
-        b = state["batches"]
-        return isinstance(b, dict) and all(set(v) == {"rows", "lines"} for v in b.values())
+    def valid(rec):
+        return set(rec) == {"batch", "rows", "lines"} and isinstance(rec["batch"], int)
 
-    state = read_progress(path, key, command="img2prog infer", valid=valid,
-                          differs="a run of other inputs, weights, batch size or search options")
-    return {} if state is None else state["batches"]
+    recs = read_log(path, key, command="img2prog infer", valid=valid,
+                    differs="a run of other inputs, weights, batch size or search options")
+    return None if recs is None else {r["batch"]: {"rows": r["rows"], "lines": r["lines"]} for r in recs}
 
 
 def _means(rows: list[dict]) -> dict:

@@ -330,7 +330,11 @@ def test_infer_folder_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
         with pytest.raises(KeyboardInterrupt):
             infer_folder(tmp_path / "s", tmp_path / "cut", **kw)
     assert not (tmp_path / "cut" / "metrics.json").exists()
-    assert len(json.loads((tmp_path / "cut" / inf.PROGRESS_FILE).read_text())["batches"]) == 2
+    log = (tmp_path / "cut" / inf.PROGRESS_FILE).read_text().splitlines()
+    assert len(log) == 3 and json.loads(log[0]).keys() == {"key"}  # the run key, then a line a batch
+    assert [json.loads(x)["batch"] for x in log[1:]] == [0, 1]
+    with open(tmp_path / "cut" / inf.PROGRESS_FILE, "a") as f:  # a line the kill cut short
+        f.write('{"batch": 2, "rows": [{"na')
 
     seen, said = [], []
     monkeypatch.setattr(inf, "infer_batches", _counting(seen))
@@ -339,6 +343,8 @@ def test_infer_folder_resumes_a_killed_run(tmp_path, tiny_weights, monkeypatch):
     assert said == [f"resuming {tmp_path / 'cut'}: 4 of 5 shape(s) done"]
     for f in ("programs.jsonl", "metrics.json"):
         assert (tmp_path / "cut" / f).read_text() == (tmp_path / "whole" / f).read_text()
+    log = (tmp_path / "cut" / inf.PROGRESS_FILE).read_text().splitlines()  # the cut line gone, the last batch on
+    assert [json.loads(x)["batch"] for x in log[1:]] == [0, 1, 2]
 
 
 def test_resume_refuses_another_run_and_a_broken_progress_file(tmp_path, tiny_weights):
@@ -352,12 +358,19 @@ def test_resume_refuses_another_run_and_a_broken_progress_file(tmp_path, tiny_we
     with pytest.raises(InputError, match="written by a run of other inputs, weights, batch size or search options"):
         infer_folder(tmp_path / "s", tmp_path / "o", resume=True, retry=0, **kw)
     infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)  # the same run: nothing left to do
-    (tmp_path / "o" / PROGRESS_FILE).write_text('{"key": "x", "batches": [1]')
-    with pytest.raises(InputError, match=f"{PROGRESS_FILE}: expected the progress file of `img2prog infer`, got "
+    head = (tmp_path / "o" / PROGRESS_FILE).read_text().splitlines()[0]  # this run's key: the lines after it are judged
+    (tmp_path / "o" / PROGRESS_FILE).write_text(head + '\n{"batch": 0, "rows": [1]\n{"batch": 1}\n')
+    with pytest.raises(InputError, match=f"{PROGRESS_FILE}:2: expected the progress log of `img2prog infer`, got "
                                          "unreadable content"):
         infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
-    (tmp_path / "o" / PROGRESS_FILE).write_text('{"key": "x", "batches": {"0": {"rows": []}}}')
-    with pytest.raises(InputError, match="got other content"):
+    (tmp_path / "o" / PROGRESS_FILE).write_text(head + '\n{"batch": 0, "rows": []}\n')
+    with pytest.raises(InputError, match=f"{PROGRESS_FILE}:2: expected .* got other content"):
+        infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
+    (tmp_path / "o" / PROGRESS_FILE).write_text('{"batches": {}}\n')  # no run key
+    with pytest.raises(InputError, match=f"{PROGRESS_FILE}:1: expected .* got other content"):
+        infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
+    (tmp_path / "o" / PROGRESS_FILE).write_text("")
+    with pytest.raises(InputError, match="got an empty file"):
         infer_folder(tmp_path / "s", tmp_path / "o", resume=True, **kw)
 
 

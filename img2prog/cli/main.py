@@ -377,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--device")
     i.add_argument("--no-png", action="store_true", help="skip the per-shape pictures")
     i.add_argument("--resume", action="store_true",
-                   help="continue a killed run into OUT: batches it finished (OUT/infer-progress.json) are kept "
+                   help="continue a killed run into OUT: batches it finished (OUT/infer-progress.jsonl) are kept "
                         "when inputs, weights, batch size and search are the same")
     i.add_argument("--refine", type=int, metavar="K", help=REFINE_HELP)
     i.add_argument("--polish", type=int, metavar="R", help=POLISH_HELP)
