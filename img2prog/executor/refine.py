@@ -2055,6 +2055,81 @@ def trim_hidden_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds:
     return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
 
 
+_SPAN_COLUMNS = ((1, 4, C.VERTICAL_EXTENTS), (2, 5, C.START_FACES_A1), (3, 6, C.START_FACES_A2))
+"""Per axis a0, a1, a2: the columns of a part's start and span ``[s, s + r)`` along it,
+and the statements written so."""
+
+
+@torch.no_grad()
+def retract_hidden_pair_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+                             drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Pull in, both at once, the outer (or the inner) faces of a translation loop's two
+    copies of a part, stepping along the axis of the part's span, where other parts hide
+    them, keeping the drawing: two lockers reaching one voxel into the sideboards beside
+    them.  Moving a face of the part alone moves it in both copies, and one of the two
+    is bare; the step changes with it: ``(s + 1, r - 1)`` and ``u - 1`` pull in the outer
+    faces of copies stepping up (``r - 1``, ``u + 1`` the inner ones; mirrored for copies
+    stepping down).  Either loop of a ``[T, T, P]`` block may be the pair.
+    (B, K, 3, 8) -> same."""
+    def propose(sub: torch.Tensor):
+        tok = sub[..., 0]
+        nested = (tok[..., 0] == C.ID_TRANSLATE) & (tok[..., 1] == C.ID_TRANSLATE)  # (M, K)
+        body = 1 + nested.long()  # the part's step
+        pair = (tok == C.ID_TRANSLATE) & (sub[..., 1] == 2) & ((sub[..., 2:5] != 0).sum(-1) == 1)  # (M, K, 3)
+        pair[..., 1] &= nested
+        pair[..., 2] = False
+        b, k, st = pair.nonzero(as_tuple=True)
+        axis = (sub[b, k, st, 2:5] != 0).long().argmax(1)
+        d = sub[b, k, st].gather(1, (2 + axis)[:, None])[:, 0]
+        bb = body[b, k]
+        part = sub[b, k, bb]
+        cands, owner = [], []
+        for outer in (True, False):
+            moves_start = (d > 0) == outer  # the lower copy's low face: the start moves with it
+            dd = torch.where(moves_start, d - 1, d + 1)
+            for a, (sc, rc, ids) in enumerate(_SPAN_COLUMNS):
+                on = (axis == a) & _id_mask(part[:, 0], ids) & (part[:, rc] >= 2) & (dd != 0)
+                on &= (dd >= C.ARG_MIN) & (dd <= C.ARG_MAX) & (part[:, sc] + moves_start.long() <= C.ARG_MAX)
+                idx = on.nonzero(as_tuple=True)[0]
+                cand = sub[b[idx]].clone()
+                n = torch.arange(len(idx), device=sub.device)
+                cand[n, k[idx], bb[idx], sc] += moves_start[idx].long()
+                cand[n, k[idx], bb[idx], rc] -= 1
+                cand[n, k[idx], st[idx], 2 + a] = dd[idx]
+                cands.append(cand)
+                owner.append(b[idx])
+        if not sum(len(o) for o in owner):
+            return None
+        return torch.cat(cands), torch.cat(owner)
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
+
+
+@torch.no_grad()
+def shrink_hidden_centred(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+                          drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Make a centred rectangle (:data:`C.CENTRED_RECTANGLES`) one voxel narrower on both
+    sides of a1 or a2 (``r - 1``) while the drawing stays the same: a layer reaching
+    into the sideboards at both its ends.  Its faces move in pairs, about its centre,
+    so the one-face moves of :func:`retract_hidden_ends` never reach it.
+    (B, K, 3, 8) -> same."""
+    def propose(sub: torch.Tensor):
+        rows = sub.view(len(sub), -1, C.ROW_WIDTH)
+        rect = _id_mask(rows[..., 0], C.CENTRED_RECTANGLES)
+        cands, owner = [], []
+        for col in (5, 6):
+            m, r = (rect & (rows[..., col] >= 2)).nonzero(as_tuple=True)
+            cand = rows[m].clone()
+            cand[torch.arange(len(m), device=sub.device), r, col] -= 1
+            cands.append(cand)
+            owner.append(m)
+        if not sum(len(o) for o in owner):
+            return None
+        return torch.cat(cands).view(-1, *sub.shape[1:]), torch.cat(owner)
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
+
+
 def unwrap_single_loops(blocks: torch.Tensor) -> torch.Tensor:
     """Remove translation loops of one copy, or whose copies all coincide (a step of
     zero): they draw their body once, where it is.  ``[T(1), P, 0]`` is ``[P, 0, 0]``,
@@ -2215,6 +2290,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`grid_diagonal_copies`,
     :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
     :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
+    :func:`retract_hidden_pair_ends`, :func:`shrink_hidden_centred`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
     :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`, :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
@@ -2245,6 +2321,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = square_hidden_rectangles(b, size=size, drawn=d)
         b = seats_beside_arm_panels(b, size=size, drawn=d)
         b = retract_hidden_ends(b, size=size, drawn=d)
+        b = retract_hidden_pair_ends(b, size=size, drawn=d)
+        b = shrink_hidden_centred(b, size=size, drawn=d)
         b = lower_shared_faces(b, size=size, drawn=d)
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)

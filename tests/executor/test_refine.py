@@ -12,7 +12,8 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
                                       grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
-                                      seats_under_backs_as_tops, backs_between_posts_as_one)
+                                      seats_under_backs_as_tops, backs_between_posts_as_one,
+                                      retract_hidden_pair_ends, shrink_hidden_centred)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -1165,3 +1166,57 @@ EndFor
     panels = legs.replace("Leg, Cuboid, P=(-11, 3, -4), G=(22, 2, 2)", "Sideboard, Cuboid, P=(-11, 4, -4), G=(22, 1, 2)")
     sofa = _text(panels + "Draw(Back, Cuboid, P=(6, 4, -3), G=(5, 1, 6, 0))\n")
     assert torch.equal(retract_hidden_ends(sofa), sofa)
+
+
+CABINET = """
+Draw(Top, Rectangle, P=(4, 0, 0), G=(2, 8, 12))
+For(2, Translation, u=(0, 0, 19))
+  Draw(Sideboard, Cuboid, P=(-6, 0, -11), G=(10, 7, 3))
+EndFor
+For(2, Translation, u=(0, 0, {u}))
+  Draw(Locker, Cuboid, P=(-6, -7, {s2}), G=(10, 13, {r2}))
+EndFor
+"""
+
+
+@pytest.mark.parametrize("s2, r2, u", [(-9, 5, 13), (-10, 6, 14)])
+def test_a_pair_of_lockers_reaching_into_the_sideboards_is_pulled_in(s2, r2, u):
+    # held-out shape 184 (a narrow generator's): the lockers' outer faces one voxel inside
+    # the sideboards (or two), which the part's own faces cannot leave (one copy's face is
+    # bare): the part, its start and the step move together
+    label, over = _text(CABINET.format(s2=-8, r2=4, u=12)), _text(CABINET.format(s2=s2, r2=r2, u=u))
+    assert torch.equal(execute(over), execute(label))
+    assert torch.equal(retract_hidden_pair_ends(over), label)
+    assert torch.equal(settle_programs(over), settle_programs(label))
+    assert torch.equal(retract_hidden_pair_ends(label), label)
+
+
+def test_a_pair_whose_ends_show_keeps_them():
+    # no sideboards: each locker's faces are its drawing's
+    bare = _text("For(2, Translation, u=(0, 0, 13))\n  Draw(Locker, Cuboid, P=(-6, -7, -9), G=(10, 13, 5))\nEndFor")
+    assert torch.equal(retract_hidden_pair_ends(bare), bare)
+    # copies stepping down mirror the edit; so do inner faces, hidden in a board between
+    down = _text(CABINET.format(s2=4, r2=5, u=-13))
+    assert torch.equal(retract_hidden_pair_ends(down), _text(CABINET.format(s2=4, r2=4, u=-12)))
+    board = "Draw(VerticalBoard, Cuboid, P=(-6, -7, -4), G=(10, 13, 8))\n"
+    inner, label = (_text(CABINET.format(s2=-8, r2=r2, u=u) + board) for r2, u in ((5, 11), (4, 12)))
+    assert torch.equal(execute(inner), execute(label))
+    assert torch.equal(retract_hidden_pair_ends(inner), label)
+
+
+LAYERED = """
+Draw(Top, Rectangle, P=(10, 0, 0), G=(1, 4, 10))
+Draw(Layer, Rectangle, P=(-5, 0, 0), G=(1, 4, {r2}))
+For(2, Translation, u=(0, 0, 15))
+  Draw(Sideboard, Cuboid, P=(-11, 0, -9), G=(21, 4, 3))
+EndFor
+"""
+
+
+def test_a_layer_reaching_into_the_sideboards_is_narrowed():
+    # held-out shape 1521 (a narrow generator's): the layer a voxel into each sideboard
+    label, over, far = (_text(LAYERED.format(r2=r)) for r in (6, 7, 8))
+    assert torch.equal(execute(over), execute(label)) and torch.equal(execute(far), execute(label))
+    assert torch.equal(shrink_hidden_centred(torch.cat([over, far])), torch.cat([label, label]))
+    assert torch.equal(settle_programs(over), settle_programs(label))
+    assert torch.equal(shrink_hidden_centred(label), label)  # its ends touch the sideboards: both show
