@@ -267,8 +267,7 @@ def reconstruct_pix3d(stage: ImageStage, json_path: str | os.PathLike, out: str 
     if done and log is not None:
         log(f"resuming {out}: {done} of {len(entries)} photo(s) done")
     rows, preds, gts, cats = [], [], [], []
-    bar = tqdm(entries, desc="reconstruct", unit="photo", disable=not progress)
-    for i, e in enumerate(bar):
+    for i, e in enumerate(tqdm(entries, desc="reconstruct", unit="photo", disable=not progress)):
         name = f"{e.category}/{Path(e.img).stem}"
         res = _written_entry(out / name) if i < done else reconstruct_photo(stage, e.img, mask=e.mask, bbox=e.bbox)
         row = {"name": name, "image": str(e.img), "category": e.category, "mask_source": res["mask_source"],
