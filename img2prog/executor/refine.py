@@ -2072,35 +2072,30 @@ def retract_hidden_pair_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, r
     stepping down).  Either loop of a ``[T, T, P]`` block may be the pair.
     (B, K, 3, 8) -> same."""
     def propose(sub: torch.Tensor):
-        tok = sub[..., 0]
-        nested = (tok[..., 0] == C.ID_TRANSLATE) & (tok[..., 1] == C.ID_TRANSLATE)  # (M, K)
-        body = 1 + nested.long()  # the part's step
-        pair = (tok == C.ID_TRANSLATE) & (sub[..., 1] == 2) & ((sub[..., 2:5] != 0).sum(-1) == 1)  # (M, K, 3)
-        pair[..., 1] &= nested
-        pair[..., 2] = False
-        b, k, st = pair.nonzero(as_tuple=True)
-        axis = (sub[b, k, st, 2:5] != 0).long().argmax(1)
-        d = sub[b, k, st].gather(1, (2 + axis)[:, None])[:, 0]
-        bb = body[b, k]
-        part = sub[b, k, bb]
+        rows = sub.view(len(sub), -1, C.ROW_WIDTH)
         cands, owner = [], []
-        for outer in (True, False):
-            moves_start = (d > 0) == outer  # the lower copy's low face: the start moves with it
-            dd = torch.where(moves_start, d - 1, d + 1)
-            for a, (sc, rc, ids) in enumerate(_SPAN_COLUMNS):
-                on = (axis == a) & _id_mask(part[:, 0], ids) & (part[:, rc] >= 2) & (dd != 0)
-                on &= (dd >= C.ARG_MIN) & (dd <= C.ARG_MAX) & (part[:, sc] + moves_start.long() <= C.ARG_MAX)
+        for a, b, lr, br in _first_copies(sub):
+            loop, part = rows[b, lr], rows[b, br]
+            sc, rc, ids = _SPAN_COLUMNS[a]
+            # two copies stepping along this axis alone, under translation loops only
+            ok = (loop[:, 1] == 2) & ((loop[:, 2:5] != 0).sum(1) == 1) & (rows[b, br - br % C.NUM_STEPS, 0] == C.ID_TRANSLATE)
+            ok &= _id_mask(part[:, 0], ids) & (part[:, rc] >= 2)
+            d = loop[:, 2 + a]
+            for outer in (True, False):
+                moves_start = (d > 0) == outer  # the lower copy's low face: the start moves with it
+                dd = torch.where(moves_start, d - 1, d + 1)
+                on = ok & (dd != 0) & (dd >= C.ARG_MIN) & (dd <= C.ARG_MAX) & (part[:, sc] + moves_start.long() <= C.ARG_MAX)
                 idx = on.nonzero(as_tuple=True)[0]
-                cand = sub[b[idx]].clone()
+                cand = rows[b[idx]].clone()
                 n = torch.arange(len(idx), device=sub.device)
-                cand[n, k[idx], bb[idx], sc] += moves_start[idx].long()
-                cand[n, k[idx], bb[idx], rc] -= 1
-                cand[n, k[idx], st[idx], 2 + a] = dd[idx]
+                cand[n, br[idx], sc] += moves_start[idx].long()
+                cand[n, br[idx], rc] -= 1
+                cand[n, lr[idx], 2 + a] = dd[idx]
                 cands.append(cand)
                 owner.append(b[idx])
         if not sum(len(o) for o in owner):
             return None
-        return torch.cat(cands), torch.cat(owner)
+        return torch.cat(cands).view(-1, *sub.shape[1:]), torch.cat(owner)
 
     return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
 
