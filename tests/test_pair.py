@@ -133,7 +133,9 @@ def test_shipped_weights_fit_the_budget():
 
 
 @pytest.mark.skipif(not shipped_weights(SECOND_GENERATOR).is_file(), reason="no shipped second generator")
-@pytest.mark.parametrize("index", [4402, 1688])  # drawn at IoU 0.987; drawn exactly, but as no template would
+# drawn at IoU 0.987 (1688, drawn exactly but as no template would, was here too: the prior
+# check's growing stage now lets the first read it alone, tests/test_prior.py)
+@pytest.mark.parametrize("index", [4402])
 def test_shipped_pair_reads_shapes_its_first_misreads(index):
     from img2prog.testing import held_out_shape
 

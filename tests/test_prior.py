@@ -163,7 +163,8 @@ def test_box_swaps_keep_the_box():
 
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
 @pytest.mark.parametrize("index,seed", [(432, 4_000_003), (2024, 2_000_003), (3019, 2_000_003),
-                                        (4392, 5_000_003), (3161, 7_000_003), (7, 6_000_003)])
+                                        (4392, 5_000_003), (3161, 7_000_003), (7, 6_000_003),
+                                        (1688, 11_000_003)])
 def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed):
     # held-out shape 432 of the fourth stream: a table's lockers, drawn exactly as side
     # boards of the same boxes, which no template writes; 2024 of the second: a back
@@ -173,7 +174,8 @@ def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed
     # (plausible only once settled into one nested loop); 3161 of the seventh: a table's
     # layer written as bars between its legs, and 7 of the sixth: a chair's arm panels
     # written as beams (no rewrite reaches either; a decoding with the network's second
-    # or third choice of a block's first token does)
+    # or third choice of a block's first token does); 1688 of the eleventh: a part grown
+    # into voxels another draws (the growing stage)
     import torch
 
     from img2prog.executor import execute
@@ -199,3 +201,63 @@ def test_blocks_in_range_marks_the_blocks_outside():
     got = prior.blocks_in_range(odd)
     assert not got[0, 0] and got[0, 1:].all() and got[1:].all()
     assert np.array_equal(prior.in_range(odd), got.all(1))
+
+
+_DESK_AS_READ = """Draw(Top, Rectangle, P=(8, 0, 0), G=(1, 11, 12))
+For(2, Translation, u=(0, 0, 19))
+  Draw(Locker, Cuboid, P=(-9, -10, -12), G=(17, 19, 5))
+EndFor
+For(2, Translation, u=(0, 0, 23))
+  Draw(ChairBeam, Cuboid, P=(-9, 9, -12), G=(17, 1, 1))
+EndFor"""
+_DESK_LABEL = """Draw(Top, Rectangle, P=(8, 0, 0), G=(1, 11, 12))
+For(2, Translation, u=(0, 0, 23))
+  Draw(Sideboard, Cuboid, P=(-9, 0, -12), G=(17, 10, 1))
+EndFor
+For(2, Translation, u=(0, 0, 18))
+  Draw(Locker, Cuboid, P=(-9, -10, -11), G=(17, 19, 4))
+EndFor"""
+
+
+def _blocks(src):
+    import torch
+
+    from img2prog.dsl import parse_program, to_blocks
+
+    return torch.from_numpy(to_blocks(parse_program(src)))[None]
+
+
+def test_grows_push_parts_into_hidden_voxels():
+    # a desk's side panels read as beams along their edge, the lockers beside them reaching
+    # over the panels' place (a narrow generator's reading of held-out table 4354): only
+    # growing the beam over the locker's voxels, as a panel, gives the label once settled
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+    from img2prog.models.generator import _grows
+
+    read, label = _blocks(_DESK_AS_READ), _blocks(_DESK_LABEL)
+    drawn = execute(label)
+    assert torch.equal(execute(read), drawn) and not load_prior().plausible(read)[0]
+    alt, owner = _grows(read, drawn, size=C.GRID_SIZE)
+    assert len(alt) and (owner == 0).all()
+    assert torch.equal(execute(alt), drawn.expand(len(alt), -1, -1, -1))  # every candidate draws the same
+    assert not (alt == read).flatten(1).all(1).any()  # and moves something
+    assert (settle_programs(alt) == label).flatten(1).all(1).any()
+    # a part with nothing around it has nowhere to grow
+    alone = _blocks("Draw(Top, Rectangle, P=(8, 0, 0), G=(1, 11, 12))")
+    assert len(_grows(alone, execute(alone), size=C.GRID_SIZE)[0]) == 0
+
+
+def test_prior_check_grows_a_part_the_network_cut_short():
+    import torch
+
+    from img2prog.executor import execute
+    from img2prog.models.generator import GeneratorConfig, ProgramGenerator
+
+    model = ProgramGenerator(GeneratorConfig(channels=(4, 4, 8), feature=16, hidden=16, embed=4)).eval()
+    read, label = _blocks(_DESK_AS_READ), _blocks(_DESK_LABEL)
+    target = execute(label).unsqueeze(1).float()
+    got = model._reconsider(target, read, polish=C.POLISH_ROUNDS, settled=True)  # no decodings: no network
+    assert torch.equal(got, label)

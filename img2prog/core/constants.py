@@ -108,11 +108,14 @@ POOL_MIN_BATCHES: int = 4
 on: starting the workers costs about 1.5 s, two batches of 64 template shapes' work
 (:func:`img2prog.inference.pool_size`)."""
 MISSED_MAX_VOXELS: int = 64
-MISSED_MIN_IOU: float = 0.98
+MISSED_MIN_IOU: float = 0.95
 """Inference adds a block for parts the program misses (:func:`img2prog.executor.refine.missed_parts`,
 as each of ``MISSED_PART_IDS``) in shapes drawn at least ``MISSED_MIN_IOU`` well,
 nothing drawn outside them, at most ``MISSED_MAX_VOXELS`` voxels missing: small parts
-(a pair of one-voxel chair beams) that the network leaves out and no retry brings back."""
+(a pair of one-voxel chair beams) that the network leaves out and no retry brings back
+(0.95: an arm's four beams of 3 x 2 x 1 voxels, missed, leave a small chair at 0.976)."""
+MISSED_ROUNDS: int = 2
+"""At most this many parts the missed-part step adds to one program, one per round."""
 VOCAB_SIZE: int = 22
 
 # Statement IDs of the published encoding.

@@ -883,6 +883,96 @@ def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     return blocks
 
 
+_SPANNED = frozenset({C.ID_SIDEBOARD, C.ID_HORIZONTAL_BAR, C.ID_VERTICAL_BOARD, C.ID_LOCKER, C.ID_CHAIR_BEAM})
+"""The parts :func:`refit_bars_on_beams` may find drawn over a gap."""
+
+
+@torch.no_grad()
+def refit_bars_on_beams(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Write a part drawn over a gap as a bar on beams.
+
+    A chair's arm of beams under a bar (its ``four_beams`` and ``two_beams`` arms) looks
+    to a generator much like an arm panel, or one tall bar, drawn over the gap between
+    the beams; no edit of that part's faces opens the gap.  For every such part
+    (:data:`_SPANNED`, alone or in one translation loop) of a shape drawn with an IoU in
+    [``C.LOOP_REFIT_MIN_IOU``, 1) with a vacant block, every split of its box into its
+    top 1 or 2 layers as a horizontal bar (in the part's loop) and chair beams 1 or 2
+    wide under it, at its a1 start, its a1 end or both (a grid with the part's loop; in
+    the vacant block), is scored; the best is kept when it raises the IoU with the
+    target.
+
+    Args:
+        target: (B, N, N, N) bool.
+        blocks: (B, K, 3, 8) int64 programs.
+
+    Returns:
+        (B, K, 3, 8) int64.
+    """
+    from itertools import product
+
+    from img2prog.executor.symbolic import execute, row_bounds
+    from img2prog.metrics.shape import count_true
+
+    N = target.shape[-1]
+    blocks = blocks.clone()
+    tok = blocks[..., 0]
+    loop = tok[..., 0] == C.ID_TRANSLATE
+    part = torch.where(loop, tok[..., 1], tok[..., 0])
+    simple = torch.where(loop, tok[..., 2] == C.ID_VACANT, tok[..., 1] == C.ID_VACANT)
+    room = (tok[:, :, 0] == C.ID_VACANT).any(1)
+    cur, wrong = _near_misses(target, blocks, C.LOOP_REFIT_MIN_IOU)
+    near = wrong.flatten(1).any(1) & room
+    b, k = (_id_mask(part, _SPANNED) & simple & near[:, None]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    at = loop[b, k].long()  # the part's row in its block
+    box = row_bounds(blocks[b, k, at]) - C.CENTER
+    lo, span = box[:, :3], box[:, 3:] - box[:, :3]
+    dev = blocks.device
+    cands, owner = [], []
+    for bar_t, bw, ends in product((1, 2), (1, 2), ("start", "end", "both")):
+        ok = (span[:, 0] > bar_t) & (span[:, 1] >= (2 * bw + 1 if ends == "both" else bw + 1))
+        i = ok.nonzero(as_tuple=True)[0]
+        if not len(i):
+            continue
+        prog = blocks[b[i]].clone()
+        n = torch.arange(len(i), device=dev)
+        bar = torch.zeros(len(i), C.ROW_WIDTH, dtype=blocks.dtype, device=dev)
+        bar[:, 0], bar[:, 1] = C.ID_HORIZONTAL_BAR, lo[i, 0] + span[i, 0] - bar_t
+        bar[:, 2:4], bar[:, 4], bar[:, 5:7] = lo[i, 1:], bar_t, span[i, 1:]
+        beam = bar.clone()
+        beam[:, 0], beam[:, 1], beam[:, 4], beam[:, 5] = C.ID_CHAIR_BEAM, lo[i, 0], span[i, 0] - bar_t, bw
+        if ends == "end":
+            beam[:, 2] = lo[i, 1] + span[i, 1] - bw
+        prog[n, k[i], at[i]] = bar
+        # the beams' block: the part's loop (if any) around them, and for both ends a
+        # loop along a1 outside it (copy (i, j): i along a1, j the part's own step)
+        looped = (at[i] == 1)[:, None]
+        own_loop = blocks[b[i], k[i], 0]
+        beams = torch.zeros(len(i), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=dev)
+        s = 0
+        if ends == "both":
+            beams[:, 0, 0], beams[:, 0, 1], beams[:, 0, 3] = C.ID_TRANSLATE, 2, span[i, 1] - bw
+            s = 1
+        beams[:, s] = torch.where(looped, own_loop, beam)
+        beams[:, s + 1] = torch.where(looped, beam, 0)
+        free = (prog[:, :, 0, 0] == C.ID_VACANT).long().argmax(1)
+        prog[n, free] = beams
+        args = prog[..., 1:]
+        keep = ((args >= C.ARG_MIN) & (args <= C.ARG_MAX)).flatten(1).all(1)
+        cands.append(prog[keep])
+        owner.append(b[i][keep])
+    if not cands:
+        return blocks
+    cand, own = torch.cat(cands), torch.cat(owner)
+    drawn = execute(cand, size=N)
+    score = count_true(drawn & target[own]) / count_true(drawn | target[own]).clamp(min=1)
+    first = first_best(score, own, cur)
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[first[won]]
+    return blocks
+
+
 @torch.no_grad()
 def lower_hidden_tops(blocks: torch.Tensor, *, ids=None, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                       drawn: torch.Tensor | None = None) -> torch.Tensor:
@@ -2021,6 +2111,71 @@ def backs_between_posts_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return out
 
 
+_FLANK_IDS = frozenset(C.CORNER_CUBOIDS | {C.ID_SIDEBOARD})
+"""The parts :func:`tops_between_flanks_as_one` takes as a seat's flanks."""
+
+
+@torch.no_grad()
+def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                               drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a seat flanked by a pair of boxes of its height and depth as the one
+    rectangle they draw: a plain square or rectangle top and a translation loop of two
+    boxes (:data:`_FLANK_IDS`) stepping along a1 or a2 only, each copy spanning the top's
+    a0 extent and its extent across the step, the first copy touching or overlapping the
+    top's low end along the step, the second its high end, the three spanning an even
+    length centred on the top; the top becomes the rectangle of the three and the loop
+    goes, kept when the drawing is the same (a chair's seat written as a square and two
+    side panels or bars: stream-4 shape 2401 of a narrow generator pair; templates put
+    arms above the seat, never beside it).  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import row_bounds
+
+    if not len(blocks):
+        return blocks.clone()
+    B, K = blocks.shape[:2]
+    first, second = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
+    top = ((first[..., 0] == C.ID_TOP_SQUARE) | (first[..., 0] == C.ID_TOP_RECTANGLE)) & (second[..., 0] == C.ID_VACANT)
+    pair = ((first[..., 0] == C.ID_TRANSLATE) & (first[..., 1] == 2) & (first[..., 2] == 0)
+            & ((first[..., 3] == 0) != (first[..., 4] == 0)) & _id_mask(second[..., 0], _FLANK_IDS)
+            & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    b, kt, kp = (top[:, :, None] & pair[:, None, :]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks.clone()
+    tb = row_bounds(first[b, kt])  # (n, 6) [lo0, lo1, lo2, hi0, hi1, hi2]
+    pb = row_bounds(second[b, kp])
+    axis = torch.where(first[b, kp, 3] != 0, 1, 2)  # the step's axis
+    step = first[b, kp, 2 + axis]
+    n = torch.arange(len(b), device=blocks.device)
+    across = 3 - axis
+    same = (tb[:, 0] == pb[:, 0]) & (tb[:, 3] == pb[:, 3])
+    same &= (tb[n, across] == pb[n, across]) & (tb[n, 3 + across] == pb[n, 3 + across])
+    lo0, hi0 = pb[n, axis], pb[n, 3 + axis]  # the first copy; the second is shifted by step
+    t_lo, t_hi = tb[n, axis], tb[n, 3 + axis]
+    joined = (step > 0) & (lo0 <= t_lo) & (t_lo <= hi0) & (lo0 + step <= t_hi) & (t_hi <= hi0 + step)
+    centred = (lo0 + hi0 + step == t_lo + t_hi) & ((hi0 + step - lo0) % 2 == 0)
+    ok = (same & joined & centred).nonzero(as_tuple=True)[0]
+    if not len(ok):
+        return blocks.clone()
+    b, kt, kp, axis, tb, n = b[ok], kt[ok], kp[ok], axis[ok], tb[ok], n[:len(ok)]
+    lo, hi = tb[:, :3] - C.CENTER, tb[:, 3:] - C.CENTER
+    lo[n, axis] = pb[ok, axis] - C.CENTER
+    hi[n, axis] = pb[ok, 3 + axis] + step[ok] - C.CENTER
+    row = torch.zeros(len(ok), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+    row[:, 0], row[:, 1], row[:, 4] = C.ID_TOP_RECTANGLE, lo[:, 0], hi[:, 0] - lo[:, 0]
+    row[:, 2], row[:, 5] = (lo[:, 1] + hi[:, 1]) // 2, (hi[:, 1] - lo[:, 1]) // 2
+    row[:, 3], row[:, 6] = (lo[:, 2] + hi[:, 2]) // 2, (hi[:, 2] - lo[:, 2]) // 2
+    cand = blocks[b].clone()
+    cand[n, kt, 0] = row
+    cand = _without(cand, n, kp)
+    if drawn is None:
+        from img2prog.executor.symbolic import execute
+
+        drawn = execute(blocks, size=size)
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    out = blocks.clone()
+    out[won] = cand[pick]
+    return out
+
+
 @torch.no_grad()
 def thin_supports_as_bases(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                            drawn: torch.Tensor | None = None) -> torch.Tensor:
@@ -2322,6 +2477,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
         b = backs_between_posts_as_one(b, size=size, drawn=d)
+        b = tops_between_flanks_as_one(b, size=size, drawn=d)
         b = merge_looped_boxes(b, size=size, drawn=d)
         b = merge_touching_copies(b, size=size, drawn=d)
         b = nest_shifted_copies(b, size=size, drawn=d)

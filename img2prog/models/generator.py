@@ -574,8 +574,12 @@ class ProgramGenerator(nn.Module):
         statement ID changed, its arguments kept or rewritten to draw the same box
         (``_box_swaps``), and each part with a height cut in two at every layer, one
         half with any ID; (2) two parts' IDs changed so; (3) each block dropped, the
-        tilted backs refitted (a back written as pieces) and the rest polished; (4) with
-        ``redecode`` (``margin`` (B, K) and ``others`` (B, K, R) of the first decoding:
+        tilted backs refitted (a back written as pieces) and the rest polished; (4) each
+        plain part grown into voxels the program draws anyway and written as every box ID
+        (``_grows``: a part cut short where another hides the rest); (5) those grown
+        programs, settled, with one part's ID changed as in (1) (a desk's panel grown
+        over its locker, written as a panel, and the locker's beam written as a
+        locker); (6) with ``redecode`` (``margin`` (B, K) and ``others`` (B, K, R) of the first decoding:
         how sure each block's first token was and the network's next R choices;
         ``refine``), new decodings, R per decoded block, its first token forced to
         one of those, polished (a layer the network wrote as bars).  Of a
@@ -636,6 +640,29 @@ class ProgramGenerator(nn.Module):
             fixed = polish_programs(goal, refit_backs(goal, dropped), rounds=min(polish, C.PRIOR_DROP_ROUNDS))
             return (settle_programs(fixed, size=N, order=order) if settled else fixed), odd[owner]
 
+        def grows(odd):  # a part cut short where another hides the rest: a desk's side panel read as a beam
+            alt, owner = _grows(blocks[odd], tgt[odd], size=N)  # each draws its shape, by making
+            # the block changed must lie in the prior's ranges; the others may not yet (a face
+            # the grown part now hides still where the network put it, until settled)
+            changed = (alt != blocks[odd[owner]]).flatten(2).any(2)
+            fits = torch.from_numpy(load_prior().blocks_in_range(alt)).to(dev)
+            keep = (fits | ~changed).all(1)
+            alt, owner = alt[keep], owner[keep]
+            canon = settle_programs(alt, size=N, order=order)
+            grown.update(alt=canon, shape=odd[owner])  # for the next stage
+            return (canon if settled else alt), odd[owner]
+
+        def grows_twice(odd):  # and another part's ID changed: a desk's panel grown, the locker it hid a panel
+            mine = torch.isin(grown["shape"], odd)
+            alt, shape = grown["alt"][mine], grown["shape"][mine]
+            (sw, so), (bx, bo) = _id_swaps(alt), _box_swaps(alt)
+            alt, shape = torch.cat([sw, bx]), shape[torch.cat([so, bo])]
+            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
+            alt, shape = alt[fits], shape[fits]
+            same = _draws_as(alt, tgt[shape], size=N)
+            alt, shape = alt[same], shape[same]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), shape
+
         def decodings(odd):  # a part written as another the network thought second likeliest
             margin, others, refine = redecode
             K, R = others.shape[1:]
@@ -651,7 +678,8 @@ class ProgramGenerator(nn.Module):
             alt, shape = polish_programs(goal[near], alt[near], rounds=polish), shape[near]
             return (settle_programs(alt, size=N, order=order) if settled else alt), shape
 
-        stages = (rewrites, twice, drops) + ((decodings,) if redecode is not None else ())
+        grown = {}
+        stages = (rewrites, twice, drops, grows, grows_twice) + ((decodings,) if redecode is not None else ())
         for stage in stages:  # cheap first
             if not len(odd):
                 break
@@ -735,11 +763,12 @@ def from_spec(spec: tuple):
 
 
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
-    """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops), each
+    """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops, bars on
+    beams), each
     program they move polished again; only the shapes ``rows`` when given.
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
-    from img2prog.executor.refine import (polish_programs, refit_backs, refit_lines, refit_loops,
-                                          unwrap_single_loops)
+    from img2prog.executor.refine import (polish_programs, refit_backs, refit_bars_on_beams, refit_lines,
+                                          refit_loops, unwrap_single_loops)
 
     blocks = blocks.clone()
     if rows is not None:
@@ -747,7 +776,7 @@ def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: tor
             blocks[rows] = _refit(target[rows], blocks[rows], polish=polish)
         return blocks
     plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
-    fit = refit_loops(target, refit_lines(target, refit_backs(target, plain)))
+    fit = refit_bars_on_beams(target, refit_loops(target, refit_lines(target, refit_backs(target, plain))))
     moved = (fit != plain).flatten(1).any(1).nonzero(as_tuple=True)[0]
     if len(moved):
         blocks[moved] = polish_programs(target[moved], fit[moved], rounds=polish)
@@ -759,23 +788,41 @@ def _add_missed(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> t
     ``C.MISSED_MIN_IOU`` well, the best of :func:`~img2prog.executor.refine.missed_parts`
     (of exact ones, one a template would write first), polished, where it raises the
     IoU; a program with no room for a block is settled first (parts written twice
-    over, loops written as copies).  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    over, loops written as copies).  Up to ``C.MISSED_ROUNDS`` times, each after the
+    first only for the shapes the one before gained a part for and did not make exact
+    (two parts missed: an arm's beams and the back support).
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    rows = torch.arange(len(blocks), device=blocks.device)
+    blocks = blocks.clone()
+    for _ in range(C.MISSED_ROUNDS):
+        new, gained = _add_missed_once(target[rows], blocks[rows], polish=polish)
+        blocks[rows] = new
+        rows = rows[gained]
+        if not len(rows):
+            break
+    return blocks
+
+
+def _add_missed_once(target: torch.Tensor, blocks: torch.Tensor, *, polish: int):
+    """One round of :func:`_add_missed`: the programs and (B,) bool, those that gained a
+    part and still do not draw their shape exactly."""
     from img2prog.executor.refine import first_best, missed_parts, polish_programs, settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import iou_batch
 
     N = target.shape[-1]
+    none = torch.zeros(len(blocks), dtype=torch.bool, device=blocks.device)
     cur = iou_batch(target, execute(blocks, size=N))
     rows = ((cur < 1) & (cur >= C.MISSED_MIN_IOU)).nonzero(as_tuple=True)[0]
     if not len(rows):
-        return blocks
+        return blocks, none
     base = blocks[rows]
     full = base[:, -1, 0, 0] != C.ID_VACANT  # settled, a program often takes fewer blocks
     if bool(full.any()):
         base[full] = settle_programs(base[full], size=N)
     cand, own = missed_parts(target[rows], base)
     if not len(cand):
-        return blocks
+        return blocks, none
     shape = rows[own]
     sc = iou_batch(target[shape], execute(cand, size=N))
     exact = sc >= 1
@@ -786,7 +833,9 @@ def _add_missed(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> t
     blocks = blocks.clone()
     if len(won):
         blocks[won] = polish_programs(target[won], cand[first[won]], rounds=polish)
-    return blocks
+    gained = none.clone()
+    gained[won] = iou_batch(target[won], execute(blocks[won], size=N)) < 1
+    return blocks, gained
 
 
 _PART_IDS = tuple(i for i in range(C.ID_LEG_CUBOID, C.ID_TRANSLATE) if i != C.ID_LINE)
@@ -851,6 +900,76 @@ def _box_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out.append(prog)
         owner.append(b[ok])
     return torch.cat(out), torch.cat(owner)
+
+
+def _grows(blocks: torch.Tensor, drawn: torch.Tensor, *, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with one part drawing a plain box
+    (``_BOX_IDS``, not in a rotation) grown into voxels the program draws anyway (its
+    drawing ``drawn`` (B, N, N, N) unchanged): written as a corner cuboid of its box,
+    each face pushed out while the drawing stays, all six faces in turn, and also each
+    face alone; then that part as every box ID drawing the grown box (``_box_swaps``).
+    Settling only ever pulls hidden faces in, so a part the network cut short where
+    another hid the rest (a desk's side panel read as a beam, the locker beside it
+    reaching over the panel's place) needs this to be written as templates write it.
+    (S, K, 3, 8) and their shape indices (S,)."""
+    from img2prog.executor.refine import _FACE_EDITS, _draws_as, _id_mask
+    from img2prog.executor.symbolic import row_bounds
+
+    # a corner cuboid's face moved out by one: settling's move in, inverted
+    edits = {f: tuple((col, -d) for col, d in e) for f, e in _FACE_EDITS.items() if f != "centred_end"}
+    tok = blocks[..., 0]
+    boxes = _id_mask(tok, _BOX_IDS) & ((tok != C.ID_BACK) | (blocks[..., 7] == 0))
+    boxes &= (tok[..., :1] != C.ID_ROTATE)  # a rotation's copies are no boxes of one frame
+    b, k, st = boxes.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks[:0], b
+    box = row_bounds(blocks[b, k, st]) - C.CENTER
+    corner = torch.zeros(len(b), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+    corner[:, 0] = C.ID_LOCKER
+    corner[:, 1:4], corner[:, 4:7] = box[:, :3], box[:, 3:] - box[:, :3]
+    base = blocks[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    base[n, k, st] = corner
+    half = C.GRID_SIZE // 2
+
+    def push(progs: torch.Tensor, owner: torch.Tensor, faces) -> torch.Tensor:
+        """Each program's part (k, st)[owner] with ``faces`` pushed out in turn, as far as
+        the drawing stays the same and the box inside the grid."""
+        progs = progs.clone()
+        for face in faces:
+            live = torch.arange(len(progs), device=blocks.device)
+            for _ in range(C.GRID_SIZE):
+                if not len(live):
+                    break
+                cand = progs[live].clone()
+                m = torch.arange(len(live), device=blocks.device)
+                row = cand[m, k[owner[live]], st[owner[live]]]
+                for col, d in edits[face]:
+                    row[:, col] += d
+                inside = ((row[:, 1:4] >= -half) & (row[:, 1:4] + row[:, 4:7] <= half)).all(1)
+                inside &= (row[:, 1:7] >= C.ARG_MIN).all(1) & (row[:, 1:7] <= C.ARG_MAX).all(1)
+                cand[m, k[owner[live]], st[owner[live]]] = row
+                same = inside.clone()
+                if bool(inside.any()):
+                    same[inside] = _draws_as(cand[inside], drawn[b[owner[live[inside]]]], size=size)
+                live, cand = live[same], cand[same]
+                progs[live] = cand
+        return progs
+
+    grown = torch.cat([push(base, n, list(edits))] + [push(base, n, [face]) for face in edits])
+    part = n.repeat(len(edits) + 1)
+    moved = (grown != base[part]).flatten(1).any(1)
+    # one candidate per distinct (program, part): all faces and one face often agree
+    uniq = torch.unique(torch.cat([grown[moved].flatten(1), part[moved, None]], 1), dim=0)
+    grown, part = uniq[:, :-1].reshape(-1, *blocks.shape[1:]), uniq[:, -1]
+    swaps, of = _box_swaps(grown)
+    # of the swaps, those of the grown part only (the others are other rewrites' work)
+    other = (swaps != grown[of]).any(-1)  # (S, K, 3): rows changed
+    mine = torch.zeros_like(other)
+    mine[torch.arange(len(of), device=blocks.device), k[part[of]], st[part[of]]] = True
+    only = ~(other & ~mine).flatten(1).any(1)
+    swaps, of = swaps[only], of[only]
+    return torch.cat([grown, swaps]), b[part[torch.cat([torch.arange(len(grown), device=blocks.device), of])]]
 
 
 def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

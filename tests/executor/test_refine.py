@@ -1220,3 +1220,128 @@ def test_a_layer_reaching_into_the_sideboards_is_narrowed():
     assert torch.equal(shrink_hidden_centred(torch.cat([over, far])), torch.cat([label, label]))
     assert torch.equal(settle_programs(over), settle_programs(label))
     assert torch.equal(shrink_hidden_centred(label), label)  # its ends touch the sideboards: both show
+
+
+ARMED_CHAIR = """
+Draw(Top, Rectangle, P=(-2, 0, 0), G=(1, 4, 6))
+For(2, Translation, u=(0, 6, 0))
+  For(2, Translation, u=(0, 0, 10))
+    Draw(Leg, Cuboid, P=(-10, -4, -6), G=(8, 2, 2))
+  EndFor
+EndFor
+{arms}
+For(2, Translation, u=(0, 0, 10))
+  Draw(HorizontalBar, Cuboid, P=(-11, -4, -6), G=(1, 8, 2))
+EndFor
+Draw(Back, Cuboid, P=(2, 3, -5), G=(9, 1, 10, 0))
+Draw(BackSupport, Cuboid, P=(-1, 3, -1), G=(3, 1, 2))
+"""
+BARS_ON_BEAMS = """For(2, Translation, u=(0, 0, 7))
+  Draw(HorizontalBar, Cuboid, P=(2, -3, -4), G=(2, 6, 1))
+EndFor
+For(2, Translation, u=(0, 4, 0))
+  For(2, Translation, u=(0, 0, 7))
+    Draw(ChairBeam, Cuboid, P=(-1, -3, -4), G=(3, 2, 1))
+  EndFor
+EndFor"""
+ARM_PANELS = """For(2, Translation, u=(0, 0, 7))
+  Draw(Sideboard, Cuboid, P=(-1, 0, -4), G=(5, 3, 1))
+EndFor"""
+
+
+def test_refit_bars_on_beams_opens_the_gap_a_panel_drew_over():
+    # held-out chair 489 as a narrow generator pair read it: each arm (a bar on two beams)
+    # as one panel over the gap between the beams; no face edit opens the gap
+    from img2prog.executor.refine import refit_bars_on_beams
+
+    label = settle_programs(_text(ARMED_CHAIR.format(arms=BARS_ON_BEAMS)))
+    read = settle_programs(_text(ARM_PANELS.join(ARMED_CHAIR.split("{arms}"))))
+    target = execute(label)
+    assert float(iou_batch(target, execute(read))[0]) < 0.98
+    got = refit_bars_on_beams(target, read)
+    assert torch.equal(execute(got), target)
+    assert torch.equal(settle_programs(got), label)
+    # panels the shape has stay panels; a program drawing its shape is left alone
+    panels = execute(read)
+    assert torch.equal(refit_bars_on_beams(panels, read), read)
+    assert torch.equal(refit_bars_on_beams(target, label), label)
+    # no vacant block for the beams: nothing to do
+    full = read.clone()
+    full[:, (full[0, :, 0, 0] == C.ID_VACANT).nonzero()[:, 0]] = top()[:, None]
+    assert torch.equal(refit_bars_on_beams(target, full), full)
+
+
+SMALL_ARMS = """
+Draw(Top, Rectangle, P=(-7, -2, 0), G=(2, 4, 6))
+For(2, Translation, u=(0, 7, 0))
+  For(2, Translation, u=(0, 0, 10))
+    Draw(Leg, Cuboid, P=(-13, -6, -6), G=(6, 1, 2))
+  EndFor
+EndFor
+For(2, Translation, u=(0, 0, 7))
+  Draw(HorizontalBar, Cuboid, P=(-2, -6, -4), G=(2, 6, 1))
+EndFor
+For(2, Translation, u=(0, 0, 10))
+  Draw(HorizontalBar, Cuboid, P=(-10, -5, -6), G=(1, 6, 2))
+EndFor
+Draw(Back, Cuboid, P=(-2, 0, -5), G=(15, 2, 10, 4))
+"""
+
+
+def test_missed_parts_take_two_rounds_for_two_parts():
+    # held-out chair 2719 as a narrow generator pair read it: the arms' two front beams
+    # and the back support left out (IoU 0.96), one part added a round
+    import img2prog.models.generator as G
+
+    read = _text(SMALL_ARMS)
+    label = _text(SMALL_ARMS + """For(2, Translation, u=(0, 0, 7))
+  Draw(ChairBeam, Cuboid, P=(-5, -6, -4), G=(3, 2, 1))
+EndFor
+Draw(BackSupport, Cuboid, P=(-5, 0, -1), G=(3, 2, 2))""")
+    target = execute(label)
+    assert 0.95 <= float(iou_batch(target, execute(read))[0]) < 0.98
+    one, gained = G._add_missed_once(target, read, polish=C.POLISH_ROUNDS)
+    assert float(iou_batch(target, execute(one))[0]) < 1 and bool(gained[0])
+    assert torch.equal(execute(G._add_missed(target, read, polish=C.POLISH_ROUNDS)), target)
+
+
+FLANKED_SEAT = """
+{seat}
+For(2, Translation, u=(0, 13, 0))
+  For(2, Translation, u=(0, 0, 19))
+    Draw(Leg, Cuboid, P=(-12, -7, -10), G=(8, 1, 1))
+  EndFor
+EndFor
+{flanks}
+For(2, Translation, u=(0, 0, 19))
+  Draw(HorizontalBar, Cuboid, P=(-9, -6, -10), G=(1, 12, 1))
+EndFor
+Draw(Back, Cuboid, P=(-2, 5, -10), G=(14, 3, 20, 0))
+"""
+
+
+def test_tops_between_flanks_as_one_rectangle():
+    # stream-4 chair 2401 as a narrow generator pair read it: the seat as a square and
+    # its two a2 ends as a loop of bars beside it
+    from img2prog.executor.refine import tops_between_flanks_as_one
+
+    def prog(seat, flanks=""):
+        return _text(FLANKED_SEAT.format(seat=seat, flanks=flanks))
+
+    flanks = "For(2, Translation, u=(0, 0, {step}))\n  Draw(HorizontalBar, Cuboid, P=({h}, -8, -10), G=(2, 16, 2))\nEndFor"
+    read = prog("Draw(Top, Square, P=(-4, 0, 0), G=(2, 8))", flanks.format(step=18, h=-4))
+    label = prog("Draw(Top, Rectangle, P=(-4, 0, 0), G=(2, 8, 10))")
+    assert torch.equal(execute(read), execute(label))
+    got = tops_between_flanks_as_one(read)
+    assert torch.equal(execute(got), execute(label))
+    assert torch.equal(settle_programs(got), settle_programs(label))
+    assert torch.equal(settle_programs(read), settle_programs(label))
+    # flanks one voxel higher (arms stand above a seat) or stepping off centre stay
+    for other in (flanks.format(step=18, h=-3), flanks.format(step=17, h=-4)):
+        b = prog("Draw(Top, Square, P=(-4, 0, 0), G=(2, 8))", other)
+        assert torch.equal(tops_between_flanks_as_one(b), b)
+    # overlapping flanks join as well: bars reaching one voxel into the seat
+    over = prog("Draw(Top, Square, P=(-4, 0, 0), G=(2, 8))",
+                "For(2, Translation, u=(0, 0, 17))\n  Draw(HorizontalBar, Cuboid, P=(-4, -8, -10), G=(2, 16, 3))\nEndFor")
+    assert torch.equal(execute(tops_between_flanks_as_one(over)), execute(label))
+    assert torch.equal(tops_between_flanks_as_one(over)[:, 0, 0], label[:, 0, 0])
