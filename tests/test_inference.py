@@ -133,9 +133,10 @@ def test_bench_infer_over_two_workers():
 
 
 @pytest.mark.skipif(not shipped_weights("generator").is_file(), reason="no shipped generator weights")
-def test_shipped_generator_retry_finds_a_missed_part():
+def test_shipped_generator_retry_finds_a_missed_part(monkeypatch):
     import torch
 
+    from img2prog.core import constants as C
     from img2prog.data.programs import sample_blocks
     from img2prog.executor import execute
     from img2prog.inference import load_generator
@@ -144,6 +145,10 @@ def test_shipped_generator_retry_finds_a_missed_part():
     model = load_generator()
     truth = torch.from_numpy(sample_blocks({"chair": 1, "table": 1}, 219, [5])[0][217:])  # two near misses
     target = execute(truth).unsqueeze(1).float()
+    # the missed-part step, from IoU 0.95, adds the second shape's part without a retry
+    plain = model.infer(target, refine=6, polish=8, sidestep=0, append=False)["blocks"]
+    assert float(iou_batch(target[:, 0] > 0, execute(plain))[1]) == 1.0
+    monkeypatch.setattr(C, "MISSED_MIN_IOU", 0.98)  # from 0.98 it does not: the retry must
     plain = model.infer(target, refine=6, polish=8, sidestep=0, append=False)["blocks"]
     again = model.infer(target, refine=6, polish=8, retry=4, sidestep=0, append=False)["blocks"]
     before, after = iou_batch(target[:, 0] > 0, execute(plain)), iou_batch(target[:, 0] > 0, execute(again))
@@ -185,10 +190,14 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
     from img2prog.models.generator import ProgramGenerator
     from img2prog.testing import held_out_shape
 
+    from img2prog.core import constants as C
+
     model = load_generator()
     truth, target = held_out_shape(1590)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
+    # (the missed-part step from IoU 0.95 adds the bars as well; from 0.98 it does not)
+    monkeypatch.setattr(C, "MISSED_MIN_IOU", 0.98)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
     assert not torch.equal(execute(got), execute(truth))
 
