@@ -2155,10 +2155,11 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     ok = (same & joined & centred).nonzero(as_tuple=True)[0]
     if not len(ok):
         return blocks.clone()
-    b, kt, kp, axis, tb, n = b[ok], kt[ok], kp[ok], axis[ok], tb[ok], n[:len(ok)]
-    lo, hi = tb[:, :3] - C.CENTER, tb[:, 3:] - C.CENTER
-    lo[n, axis] = pb[ok, axis] - C.CENTER
-    hi[n, axis] = pb[ok, 3 + axis] + step[ok] - C.CENTER
+    b, kt, kp, axis, tb, pb, step = b[ok], kt[ok], kp[ok], axis[ok], tb[ok], pb[ok], step[ok]
+    n = torch.arange(len(ok), device=blocks.device)
+    lo, hi = tb[:, :3] - C.CENTER, tb[:, 3:] - C.CENTER  # the three's box: the top's, along the step the copies'
+    lo[n, axis] = pb[n, axis] - C.CENTER
+    hi[n, axis] = pb[n, 3 + axis] + step - C.CENTER
     row = torch.zeros(len(ok), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
     row[:, 0], row[:, 1], row[:, 4] = C.ID_TOP_RECTANGLE, lo[:, 0], hi[:, 0] - lo[:, 0]
     row[:, 2], row[:, 5] = (lo[:, 1] + hi[:, 1]) // 2, (hi[:, 1] - lo[:, 1]) // 2
