@@ -654,14 +654,9 @@ class ProgramGenerator(nn.Module):
 
         def grows_twice(odd):  # and another part's ID changed: a desk's panel grown, the locker it hid a panel
             mine = torch.isin(grown["shape"], odd)
-            alt, shape = grown["alt"][mine], grown["shape"][mine]
+            alt, owner = grown["alt"][mine], torch.searchsorted(odd, grown["shape"][mine])  # odd is sorted
             (sw, so), (bx, bo) = _id_swaps(alt), _box_swaps(alt)
-            alt, shape = torch.cat([sw, bx]), shape[torch.cat([so, bo])]
-            fits = torch.from_numpy(load_prior().in_range(alt)).to(dev)
-            alt, shape = alt[fits], shape[fits]
-            same = _draws_as(alt, tgt[shape], size=N)
-            alt, shape = alt[same], shape[same]
-            return (settle_programs(alt, size=N, order=order) if settled else alt), shape
+            return exact_forms(torch.cat([sw, bx]), owner[torch.cat([so, bo])], odd, ranged_first=True)
 
         def decodings(odd):  # a part written as another the network thought second likeliest
             margin, others, refine = redecode
@@ -932,31 +927,31 @@ def _grows(blocks: torch.Tensor, drawn: torch.Tensor, *, size: int) -> tuple[tor
     base[n, k, st] = corner
     half = C.GRID_SIZE // 2
 
-    def push(progs: torch.Tensor, owner: torch.Tensor, faces) -> torch.Tensor:
-        """Each program's part (k, st)[owner] with ``faces`` pushed out in turn, as far as
-        the drawing stays the same and the box inside the grid."""
-        progs = progs.clone()
+    def push(faces) -> torch.Tensor:
+        """``base`` with each program's part (k, st) given ``faces`` pushed out in turn, as
+        far as the drawing stays the same and the box inside the grid."""
+        progs = base.clone()
         for face in faces:
-            live = torch.arange(len(progs), device=blocks.device)
+            live = n
             for _ in range(C.GRID_SIZE):
                 if not len(live):
                     break
                 cand = progs[live].clone()
                 m = torch.arange(len(live), device=blocks.device)
-                row = cand[m, k[owner[live]], st[owner[live]]]
+                row = cand[m, k[live], st[live]]
                 for col, d in edits[face]:
                     row[:, col] += d
                 inside = ((row[:, 1:4] >= -half) & (row[:, 1:4] + row[:, 4:7] <= half)).all(1)
                 inside &= (row[:, 1:7] >= C.ARG_MIN).all(1) & (row[:, 1:7] <= C.ARG_MAX).all(1)
-                cand[m, k[owner[live]], st[owner[live]]] = row
+                cand[m, k[live], st[live]] = row
                 same = inside.clone()
                 if bool(inside.any()):
-                    same[inside] = _draws_as(cand[inside], drawn[b[owner[live[inside]]]], size=size)
+                    same[inside] = _draws_as(cand[inside], drawn[b[live[inside]]], size=size)
                 live, cand = live[same], cand[same]
                 progs[live] = cand
         return progs
 
-    grown = torch.cat([push(base, n, list(edits))] + [push(base, n, [face]) for face in edits])
+    grown = torch.cat([push(list(edits))] + [push([face]) for face in edits])
     part = n.repeat(len(edits) + 1)
     moved = (grown != base[part]).flatten(1).any(1)
     # one candidate per distinct (program, part): all faces and one face often agree
