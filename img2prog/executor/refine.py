@@ -43,11 +43,12 @@ def _id_mask(tokens: torch.Tensor, ids) -> torch.Tensor:
 
 
 def _draws_as(programs: torch.Tensor, drawn: torch.Tensor, *, size: int) -> torch.Tensor:
-    """(M, K, 3, 8) programs, (M, N, N, N) drawings -> (M,) bool: each program draws its one."""
+    """(M, K, 3, 8) programs, (M, N, N, N) drawings (bool, or bit-packed uint8 as
+    ``execute(..., packed=True)`` gives them) -> (M,) bool: each program draws its one."""
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import same_grids
 
-    return same_grids(execute(programs, size=size), drawn)
+    return same_grids(execute(programs, size=size, packed=drawn.dtype == torch.uint8), drawn)
 
 
 def _first_same(cand: torch.Tensor, owner: torch.Tensor, drawn: torch.Tensor, groups: int, *,
@@ -2458,7 +2459,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     if not len(blocks):
         return blocks.clone()
     blocks = sort_blocks(blocks) if order else blocks.clone()
-    drawn = execute(blocks, size=size)  # what every step keeps
+    drawn = execute(blocks, size=size, packed=True)  # what every step keeps (packed: compared eight times cheaper)
     todo = torch.arange(len(blocks), device=blocks.device)
     for _ in range(C.SETTLE_PASSES):
         before = blocks[todo]

@@ -343,17 +343,62 @@ def _disc_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (d1.unsqueeze(-1) + d2.unsqueeze(-2)) <= (rad * rad)[:, None, None]
 
 
-def _draw_segments(occ: torch.Tensor, b: torch.Tensor, rows: torch.Tensor, scale: float) -> None:
-    """Set the voxels of free segments (ID 17) in ``occ`` (B, N, N, N) in place.
+def _segment_grids(rows: torch.Tensor, N: int, word: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """The drawings of free segments (ID 17) rows (L, 8) on an N^3 grid, packed as the
+    executor's accumulator is ((U, N, N, words) of ``word``), one per distinct row, and
+    (L,) each row's index among them.
 
     A voxel is on when its centre lies within r of the line through the two end
     points (voxel centres) and projects between them: a cylinder, not a capsule.
-    Each segment is evaluated on the window of its bounding box grown by r; segments
-    go in groups of similar window size (sorted by volume, about ``_SEGMENT_BUDGET``
-    window voxels a group), so one long or thick segment does not make every other
-    segment pay for its window.
+    Drawings are kept (:data:`_SEGMENT_CACHE_ROWS` per grid and device): a search's
+    candidates share their segments (a star base's spokes in every candidate), and a
+    segment costs a few dozen tensor operations where a box costs a few.
     """
-    N = occ.shape[-1]
+    dev = rows.device
+    v = rows[:, 1:] + 128  # the ID is 17 throughout: the other 7 values, a byte each, are the key
+    if bool(((v < 0) | (v > 255)).any()):  # a segment copied far out of the grid: drawn, not kept
+        return _segment_words(rows, N, word), torch.arange(len(rows), device=dev)
+    key, inv = torch.unique((v * _BYTE_WEIGHTS.to(dev)).sum(1), return_inverse=True)
+    keys = key.tolist()
+    cache = _SEGMENT_CACHE.setdefault((dev, N), {})
+    miss = [i for i, k in enumerate(keys) if k not in cache]
+    new = {}
+    if miss:
+        todo = torch.full((len(miss), C.ROW_WIDTH), C.ID_LINE, dtype=torch.long, device=dev)
+        todo[:, 1:] = (key[torch.tensor(miss, device=dev)][:, None] >> _BYTE_SHIFTS.to(dev)) % 256 - 128
+        new = {keys[i]: g for i, g in zip(miss, _segment_words(todo, N, word).unbind(0))}
+    grids = torch.stack([new[k] if k in new else cache[k] for k in keys])
+    if len(cache) + len(new) > _SEGMENT_CACHE_ROWS:
+        cache.clear()
+    if len(new) <= _SEGMENT_CACHE_ROWS:
+        cache.update(new)
+    return grids, inv
+
+
+def _segment_words(rows: torch.Tensor, N: int, word: torch.dtype, chunk: int = 1024) -> torch.Tensor:
+    """Segment rows (L, 8) -> (L, N, N, words) packed drawings, ``chunk`` grids at a time."""
+    out = []
+    for s in range(0, len(rows), chunk):
+        seg, flat = _segment_voxels(rows[s:s + chunk], N, C.GRID_SIZE / N)
+        occ = torch.zeros(min(chunk, len(rows) - s), N, N, N, dtype=torch.bool, device=rows.device)
+        occ.view(-1)[flat + seg * N ** 3] = True
+        out.append(_pack(occ, word))
+    return torch.cat(out)
+
+
+_BYTE_SHIFTS = torch.arange(0, 56, 8)
+_BYTE_WEIGHTS = 1 << _BYTE_SHIFTS
+_SEGMENT_CACHE: dict = {}
+_SEGMENT_CACHE_ROWS = 4096
+"""Segment drawings kept per (device, N): 4096 at 32^3 are 16 MB."""
+
+
+def _segment_voxels(rows: torch.Tensor, N: int, scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The voxels of segment rows (L, 8) on an N^3 grid: (V,) row index, sorted, and
+    (V,) flat voxel index.  Each segment is evaluated on the window of its bounding box
+    grown by r; segments go in groups of similar window size (sorted by volume, about
+    ``_SEGMENT_BUDGET`` window voxels a group), so one long or thick segment does not
+    make every other segment pay for its window."""
     ae = rows[:, 1:8].double()
     a = ae[:, :3] + (C.CENTER + 0.5)  # (L, 3) end points, reference units
     e = ae[:, 3:6] + (C.CENTER + 0.5)
@@ -366,25 +411,30 @@ def _draw_segments(occ: torch.Tensor, b: torch.Tensor, rows: torch.Tensor, scale
     order = vol.argsort()
     sizes = vol[order].tolist()
     start = 0
+    segs, flats = [], []
     while start < len(sizes):
         stop = start + 1
         while stop < len(sizes) and (stop + 1 - start) * sizes[stop] <= _SEGMENT_BUDGET:
             stop += 1
         j = order[start:stop]
-        _draw_segment_group(occ, b[j], a[j], e[j], r[j], ilo[j], ihi[j], scale)
+        l, f = _segment_group_voxels(N, a[j], e[j], r[j], ilo[j], ihi[j], scale)
+        segs.append(j.index_select(0, l))
+        flats.append(f)
         start = stop
+    seg, flat = torch.cat(segs), torch.cat(flats)
+    by = torch.argsort(seg, stable=True)
+    return seg.index_select(0, by), flat.index_select(0, by)
 
 
 _SEGMENT_BUDGET = 1 << 21
-"""Window voxels evaluated at once by :func:`_draw_segments` (memory: ~50 bytes each)."""
+"""Window voxels evaluated at once by :func:`_segment_voxels` (memory: ~50 bytes each)."""
 
 
-def _draw_segment_group(occ, b, a, e, r, ilo, ihi, scale) -> None:
-    N = occ.shape[-1]
+def _segment_group_voxels(N, a, e, r, ilo, ihi, scale) -> tuple[torch.Tensor, torch.Tensor]:
     d = e - a
     dd = (d * d).sum(-1)
     w = (ihi - ilo).amax(0).clamp(min=1).tolist()
-    g = ilo[:, :, None] + torch.arange(max(w), device=occ.device)  # (L, 3, w) voxel indices
+    g = ilo[:, :, None] + torch.arange(max(w), device=a.device)  # (L, 3, w) voxel indices
     # offsets from the first end point; NaN outside a segment's window fails every test below
     p = torch.where(g < ihi[:, :, None], (g.double() + 0.5) * scale, math.nan) - a[:, :, None]
     # all products of an offset and a component of d at once: p_i d_i, p_i d_(i+1), p_i d_(i+2)
@@ -404,8 +454,8 @@ def _draw_segment_group(occ, b, a, e, r, ilo, ihi, scale) -> None:
         P0, P1, P2 = (axis(p[:, i], i) for i in range(3))
         on = torch.where(ddv == 0, P0 ** 2 + P1 ** 2 + P2 ** 2 <= rr, on)
     l, i0, i1, i2 = on.nonzero(as_tuple=True)
-    base = ((b * N + ilo[:, 0]) * N + ilo[:, 1]) * N + ilo[:, 2]  # flat index of each window's corner
-    occ.view(-1)[base.index_select(0, l) + (i0 * N + i1) * N + i2] = True
+    corner = (ilo[:, 0] * N + ilo[:, 1]) * N + ilo[:, 2]  # flat index of each window's corner
+    return l, corner.index_select(0, l) + (i0 * N + i1) * N + i2
 
 
 def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool = False) -> torch.Tensor:
@@ -477,19 +527,24 @@ def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool 
                 acc[:k].bitwise_or_(t)
             start += k
 
-    # unpack: back to batch order, then each byte to 8 bools through the table
-    by = acc.view(torch.uint8).index_select(0, slot)  # (B, N, N, nb)
-    if packed and not n_seg:
-        return by
-    occ = tab["unpack"].index_select(0, by.view(-1).int()).view(torch.bool).view(B, N, N, nb * 8)
-    if nb * 8 != N:
-        occ = occ[..., :N].contiguous()
-
-    # free segments
+    # the free segments, OR-ed in by rank within their shape
     if n_seg:
         lo = n_term + n_back
-        _draw_segments(occ, shape[lo:lo + n_seg], rows[lo:lo + n_seg], C.GRID_SIZE / N)
-    return _pack(occ, torch.uint8) if packed else occ
+        ss = shape[lo:lo + n_seg]
+        grids, which = _segment_grids(rows[lo:lo + n_seg], N, word)
+        sslot = slot.index_select(0, ss)
+        _, srank = _starts(ss, B)
+        for r in range(int(srank.max()) + 1):
+            sel = (srank == r).nonzero(as_tuple=True)[0]
+            idx = sslot.index_select(0, sel)
+            acc.index_copy_(0, idx, acc.index_select(0, idx) | grids.index_select(0, which.index_select(0, sel)))
+
+    # unpack: back to batch order, then each byte to 8 bools through the table
+    by = acc.view(torch.uint8).index_select(0, slot)  # (B, N, N, nb)
+    if packed:
+        return by
+    occ = tab["unpack"].index_select(0, by.view(-1).int()).view(torch.bool).view(B, N, N, nb * 8)
+    return occ[..., :N].contiguous() if nb * 8 != N else occ
 
 
 @torch.no_grad()

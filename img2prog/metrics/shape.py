@@ -123,7 +123,7 @@ def same_grids(a, b):
     if a.shape != b.shape:
         raise ShapeError(f"same_grids: expected equal shapes, got {tuple(a.shape)} and {tuple(b.shape)}")
     x, y = a.flatten(1), b.flatten(1)
-    if x.shape[1] % 8 == 0 and x.dtype == y.dtype == torch.bool:
+    if x.shape[1] % 8 == 0 and x.dtype == y.dtype and x.dtype in (torch.bool, torch.uint8):
         x, y = x.contiguous().view(torch.int64), y.contiguous().view(torch.int64)
     return (x == y).all(1)
 

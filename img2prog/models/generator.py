@@ -285,13 +285,17 @@ class ProgramGenerator(nn.Module):
         blocks = torch.zeros(B, K, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=dev)
         probs = target.new_zeros(B, K, C.NUM_STEPS, C.VOCAB_SIZE)
         raw = target.new_zeros(B, K, C.NUM_STEPS, C.MAX_ARGS)
-        done = torch.zeros(B, dtype=torch.bool, device=dev)
         touched = torch.zeros(B, dtype=torch.bool, device=dev)  # refine changed a block
-        canvas = torch.zeros_like(target)
         margin = target.new_full((B, K), float("inf"))  # how sure each block's first token was
         second = torch.zeros(B, K, dtype=torch.long, device=dev)  # and the runner-up
         third = torch.zeros_like(second)  # (for the prior's check)
-        target_stem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
+        # the shapes still drawing, and their state: a finished program's later blocks
+        # stay vacant, and its rows leave these tensors (gathered once, not every block)
+        idx = torch.arange(B, device=dev)
+        # the target's half of the first convolution is the same for every block
+        tstem = self.encoder.stem_conv(target.contiguous(memory_format=torch.channels_last_3d), 0, 1, bias=True)
+        cnv = torch.zeros_like(target)
+        tgt_on = target[:, 0] > 0.5
         h = target.new_zeros(B, self.cfg.hidden)
         c = torch.zeros_like(h)
         if extend is not None:  # the given blocks, then one forced to draw
@@ -301,15 +305,10 @@ class ProgramGenerator(nn.Module):
             at = force[sel, given[sel]]
             force[sel, given[sel]] = torch.where(at >= 0, at, -2)  # a token given stays
         for k in range(K):
-            # only the shapes still drawing: a finished program's later blocks stay vacant
-            idx = (~done).nonzero(as_tuple=True)[0]
             n = len(idx)
-            tgt, cnv = target[idx], canvas[idx]
-            # the target's half of the first convolution is the same for every block
             part = self.encoder.stem_conv(cnv.contiguous(memory_format=torch.channels_last_3d), 1, 2, bias=False)
-            feat = self.encoder.head(self.encoder.stem_rest(part + target_stem[idx])).to(h.dtype)
-            hk, ck = self.block_lstm(feat, (h[idx], c[idx]))
-            h[idx], c[idx] = hk, ck
+            feat = self.encoder.head(self.encoder.stem_rest(part + tstem)).to(h.dtype)
+            hk, ck = h, c = self.block_lstm(feat, (h, c))
             prev_tok = torch.full((n,), C.VOCAB_SIZE, dtype=torch.long, device=dev)
             prev_args = target.new_zeros(n, C.MAX_ARGS)
             state = None
@@ -346,19 +345,21 @@ class ProgramGenerator(nn.Module):
                                      alt_v.flatten(1).gather(1, i)], -1)
                 if refine_rows is not None:
                     moves[~refine_rows[idx], :, 0] = -1  # step -1: no proposal
-                new = refine_blocks(tgt[:, 0] > 0.5, cnv[:, 0] > 0.5, blk, moves)
+                new = refine_blocks(tgt_on, cnv[:, 0] > 0.5, blk, moves)
                 touched[idx] |= (new != blk).flatten(1).any(1)
                 blk = new
             if extend is not None:
                 kept = given[idx] > k
                 blk[kept] = extend[idx[kept], k]
             blocks[idx, k] = blk
-            done[idx] = blk[:, 0, 0] == C.ID_VACANT
-            if bool(done.all()):
+            go = blk[:, 0, 0] != C.ID_VACANT
+            if not bool(go.any()):
                 break
-            go = (~done).nonzero(as_tuple=True)[0]
+            if not bool(go.all()):
+                go = go.nonzero(as_tuple=True)[0]
+                idx, tgt_on, cnv, tstem, h, c, blk = (x[go] for x in (idx, tgt_on, cnv, tstem, h, c, blk))
             # a program draws the union of its blocks: the canvas gains block k's drawing
-            canvas[go] = canvas[go].maximum(execute(blocks[go, k : k + 1], size=N).unsqueeze(1).to(target.dtype))
+            cnv = cnv.maximum(execute(blk[:, None], size=N).unsqueeze(1).to(target.dtype))
         blocks = _mask_unused(blocks)
         if polish:
             blocks = polish_programs(target[:, 0] > 0.5, blocks, rounds=polish)
