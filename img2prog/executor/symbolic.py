@@ -343,34 +343,34 @@ def _disc_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (d1.unsqueeze(-1) + d2.unsqueeze(-2)) <= (rad * rad)[:, None, None]
 
 
-def _segment_grids(rows: torch.Tensor, N: int, word: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    """The drawings of free segments (ID 17) rows (L, 8) on an N^3 grid, packed as the
-    executor's accumulator is ((U, N, N, words) of ``word``), one per distinct row, and
-    (L,) each row's index among them.
+def _kept(kind: str, rows: torch.Tensor, cols: tuple[int, ...], N: int, draw) -> tuple[torch.Tensor, torch.Tensor]:
+    """The drawings ``draw(rows)`` of rows (L, 8) whose drawing depends on their values
+    ``cols`` alone, one per distinct row, and (L,) each row's index among them.
 
-    A voxel is on when its centre lies within r of the line through the two end
-    points (voxel centres) and projects between them: a cylinder, not a capsule.
-    Drawings are kept (:data:`_SEGMENT_CACHE_ROWS` per grid and device): a search's
-    candidates share their segments (a star base's spokes in every candidate), and a
-    segment costs a few dozen tensor operations where a box costs a few.
+    Drawings are kept (:data:`_KEPT_ROWS` per kind, grid and device): a search's
+    candidates share most of their parts (a star base's spokes in every candidate),
+    and a segment costs a few dozen tensor operations where a box costs a few
+    (kept tilted backs and discs measured no faster: their drawing is vectorised).  Values outside -128..127 (a part copied far
+    out of the grid) are drawn and not kept.
     """
     dev = rows.device
-    v = rows[:, 1:] + 128  # the ID is 17 throughout: the other 7 values, a byte each, are the key
-    if bool(((v < 0) | (v > 255)).any()):  # a segment copied far out of the grid: drawn, not kept
-        return _segment_words(rows, N, word), torch.arange(len(rows), device=dev)
-    key, inv = torch.unique((v * _BYTE_WEIGHTS.to(dev)).sum(1), return_inverse=True)
+    v = rows[:, list(cols)] + 128  # a byte each: the key
+    if bool(((v < 0) | (v > 255)).any()):
+        return draw(rows), torch.arange(len(rows), device=dev)
+    key, inv = torch.unique((v * _BYTE_WEIGHTS[:len(cols)].to(dev)).sum(1), return_inverse=True)
     keys = key.tolist()
-    cache = _SEGMENT_CACHE.setdefault((dev, N), {})
+    cache = _KEPT.setdefault((kind, dev, N), {})
     miss = [i for i, k in enumerate(keys) if k not in cache]
     new = {}
     if miss:
-        todo = torch.full((len(miss), C.ROW_WIDTH), C.ID_LINE, dtype=torch.long, device=dev)
-        todo[:, 1:] = (key[torch.tensor(miss, device=dev)][:, None] >> _BYTE_SHIFTS.to(dev)) % 256 - 128
-        new = {keys[i]: g for i, g in zip(miss, _segment_words(todo, N, word).unbind(0))}
+        first = torch.full((len(keys),), len(rows), device=dev).scatter_reduce(
+            0, inv, torch.arange(len(rows), device=dev), "amin")  # a row of each key
+        todo = rows.index_select(0, first.index_select(0, torch.tensor(miss, device=dev)))
+        new = {keys[i]: g for i, g in zip(miss, draw(todo).unbind(0))}
     grids = torch.stack([new[k] if k in new else cache[k] for k in keys])
-    if len(cache) + len(new) > _SEGMENT_CACHE_ROWS:
+    if len(cache) + len(new) > _KEPT_ROWS:
         cache.clear()
-    if len(new) <= _SEGMENT_CACHE_ROWS:
+    if len(new) <= _KEPT_ROWS:
         cache.update(new)
     return grids, inv
 
@@ -386,11 +386,10 @@ def _segment_words(rows: torch.Tensor, N: int, word: torch.dtype, chunk: int = 1
     return torch.cat(out)
 
 
-_BYTE_SHIFTS = torch.arange(0, 56, 8)
-_BYTE_WEIGHTS = 1 << _BYTE_SHIFTS
-_SEGMENT_CACHE: dict = {}
-_SEGMENT_CACHE_ROWS = 4096
-"""Segment drawings kept per (device, N): 4096 at 32^3 are 16 MB."""
+_BYTE_WEIGHTS = 1 << torch.arange(0, 56, 8)
+_KEPT: dict = {}
+_KEPT_ROWS = 4096
+"""Drawings :func:`_kept` keeps per (kind, device, N): 4096 segments at 32^3 are 16 MB."""
 
 
 def _segment_voxels(rows: torch.Tensor, N: int, scale: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -531,7 +530,8 @@ def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool 
     if n_seg:
         lo = n_term + n_back
         ss = shape[lo:lo + n_seg]
-        grids, which = _segment_grids(rows[lo:lo + n_seg], N, word)
+        grids, which = _kept("segment", rows[lo:lo + n_seg], tuple(range(1, C.ROW_WIDTH)), N,
+                             lambda r: _segment_words(r, N, word))
         sslot = slot.index_select(0, ss)
         _, srank = _starts(ss, B)
         for r in range(int(srank.max()) + 1):

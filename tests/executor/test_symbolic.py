@@ -143,23 +143,31 @@ def test_rotated_segments_match_naive():
     assert np.array_equal(execute(p)[0].numpy(), naive_execute(p))
 
 
-def test_segment_drawings_kept_between_calls_are_the_ones_drawn(monkeypatch):
-    """Segments are drawn once and kept: the same voxels from a cold cache, a warm one,
-    one that overflows within a call, and one that holds nothing; a segment copied out
-    of the key's range is drawn without being kept."""
+def test_drawings_kept_between_calls_are_the_ones_drawn(monkeypatch):
+    """Segments are drawn once and kept: the same voxels (with backs and discs beside
+    them) from a cold cache, a warm one, one that overflows within a call, and one that
+    holds nothing; a segment copied out of the key's range is drawn without being kept."""
     import img2prog.executor.symbolic as S
 
     progs = [parse_program("For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-15, 9, 0, 1))\nEndFor"),
              parse_program("Draw(Leg, Line, P=(-4, 1, 2), G=(3, -7, 5, 2))\nDraw(Leg, Line, P=(3, 3, 3), G=(3, 3, 3, 2))"),
-             parse_program("For(3, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-15, 9, 0, 1))\nEndFor")]
+             parse_program("For(3, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-15, 9, 0, 1))\nEndFor\n"
+                           "Draw(Back, Cuboid, P=(-4, 5, -8), G=(14, 2, 16, 3))\n"
+                           "Draw(Top, Circle, P=(2, -1, 3), G=(2, 7))"),
+             parse_program("Draw(Back, Cuboid, P=(-4, 5, -8), G=(14, 2, 16, 3))\n"
+                           "Draw(Back, Cuboid, P=(-2, -9, -6), G=(9, 3, 12, -4))\n"
+                           "Draw(Top, Circle, P=(6, -1, 3), G=(2, 7))\nDraw(Top, Circle, P=(-6, -1, 3), G=(2, 7))")]
     want = [naive_execute(p) for p in progs]
-    monkeypatch.setattr(S, "_SEGMENT_CACHE", {})
+    monkeypatch.setattr(S, "_KEPT", {})
     for limit in (4096, 4096, 3, 0):  # cold, warm, overflowing, keeping nothing
-        monkeypatch.setattr(S, "_SEGMENT_CACHE_ROWS", limit)
+        monkeypatch.setattr(S, "_KEPT_ROWS", limit)
         got = execute(progs)
         assert all(np.array_equal(g.numpy(), w) for g, w in zip(got, want))
         assert torch.equal(execute(progs, packed=True), S._pack(got, torch.uint8))
-        assert sum(len(c) for c in S._SEGMENT_CACHE.values()) <= limit
+        assert all(len(c) <= limit for c in S._KEPT.values())
+        if limit == 4096:  # one drawing per distinct segment row
+            seg = {tuple(r) for p in progs for r in unroll(p).tolist() if r[0] == C.ID_LINE}
+            assert len(S._KEPT[("segment", torch.device("cpu"), N)]) == len(seg)
     far = torch.tensor([[C.ID_LINE, 100, 0, 0, 140, 0, 0, 1]])  # beyond the key's byte
     assert not execute(torch.cat([far, torch.zeros(2, C.ROW_WIDTH, dtype=torch.long)])[None, None]).any()
 
