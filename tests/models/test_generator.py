@@ -262,3 +262,32 @@ def test_encoder_head_layers_equal_the_convolutions_they_stand_for(B):
         coord(torch.zeros(1, 5, 8, 8, 8, dtype=torch.float64))
     with pytest.raises(ShapeError, match=r"WholeConv3d: expected \(B, 6, \(4, 4, 4\)\), got \(1, 6, 4, 4, 2\)"):
         whole(torch.zeros(1, 6, 4, 4, 2, dtype=torch.float64))
+
+
+def test_folded_encoder_is_the_encoder_in_eval_mode():
+    # slow reference: the encoder itself with its norms in eval mode (running statistics)
+    torch.manual_seed(0)
+    model = ProgramGenerator(TINY).double()
+    with torch.no_grad():  # statistics a training run would have left
+        for m in model.encoder.modules():
+            if isinstance(m, torch.nn.BatchNorm3d):
+                m.running_mean.uniform_(-1, 1), m.running_var.uniform_(0.5, 2), m.weight.uniform_(0.5, 2)
+    model.eval()
+    enc = model.encoder
+    t = (torch.rand(3, 1, 16, 16, 16) > 0.7).double()
+    c = (torch.rand(3, 1, 16, 16, 16) > 0.8).double()
+
+    def run(e):
+        return e.head(e.stem_rest(e.stem_conv(t, 0, 1, bias=True) + e.stem_conv(c, 1, 2, bias=False)))
+
+    folded = enc.folded()
+    assert not any(isinstance(m, torch.nn.BatchNorm3d) for m in folded.modules())
+    torch.testing.assert_close(run(folded), run(enc), rtol=0, atol=1e-10)
+    assert enc.folded() is folded  # kept while nothing changes
+    assert set(model.state_dict()) == set(ProgramGenerator(TINY).state_dict())  # and not saved
+    with torch.no_grad():
+        enc.stem[1].running_mean.add_(0.5)  # a changed buffer: folded again
+    assert enc.folded() is not folded and "_folded" not in enc.folded().__dict__  # no chain of copies
+    torch.testing.assert_close(run(enc.folded()), run(enc), rtol=0, atol=1e-10)
+    model.load_state_dict(ProgramGenerator(TINY).double().state_dict())
+    torch.testing.assert_close(run(enc.folded()), run(enc), rtol=0, atol=1e-10)
