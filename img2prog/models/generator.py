@@ -661,11 +661,17 @@ class ProgramGenerator(nn.Module):
             (sw, so), (bx, bo) = _id_swaps(one), _box_swaps(one)
             return exact_forms(torch.cat([sw, bx]), owner[torch.cat([so, bo])], odd, ranged_first=True)
 
+        def drawing(alt, shape):  # of programs (M, K, 3, 8) of shapes ``shape``, those drawing them,
+            # settled when asked (the rest score 0: settling costs a pass of every rule)
+            same = _draws_as(alt, tgt[shape], size=N)
+            alt, shape = alt[same], shape[same]
+            return (settle_programs(alt, size=N, order=order) if settled else alt), shape
+
         def drops(odd):  # a part written twice over, once as templates would not; a back as pieces
             dropped, owner = _drops(blocks[odd])
             goal = tgt[odd[owner]]
             fixed = polish_programs(goal, refit_backs(goal, dropped), rounds=min(polish, C.PRIOR_DROP_ROUNDS))
-            return (settle_programs(fixed, size=N, order=order) if settled else fixed), odd[owner]
+            return drawing(fixed, odd[owner])
 
         def grows(odd):  # a part cut short where another hides the rest: a desk's side panel read as a beam
             alt, owner = _grows(blocks[odd], tgt[odd], size=N)  # each draws its shape, by making
@@ -697,8 +703,7 @@ class ProgramGenerator(nn.Module):
             goal = tgt[shape]
             # polished only where already close, as retries are (most forced tokens lead far off)
             near = iou_batch(goal, execute(alt, size=N)) >= C.RETRY_MIN_IOU
-            alt, shape = polish_programs(goal[near], alt[near], rounds=polish), shape[near]
-            return (settle_programs(alt, size=N, order=order) if settled else alt), shape
+            return drawing(polish_programs(goal[near], alt[near], rounds=polish), shape[near])
 
         grown = {}
         stages = (rewrites, twice, drops, grows, grows_twice) + ((decodings,) if redecode is not None else ())
@@ -954,31 +959,43 @@ def _grows(blocks: torch.Tensor, drawn: torch.Tensor, *, size: int) -> tuple[tor
     base[n, k, st] = corner
     half = C.GRID_SIZE // 2
 
-    def push(faces) -> torch.Tensor:
-        """``base`` with each program's part (k, st) given ``faces`` pushed out in turn, as
-        far as the drawing stays the same and the box inside the grid."""
-        progs = base.clone()
-        for face in faces:
-            live = n
-            for _ in range(C.GRID_SIZE):
-                if not len(live):
-                    break
-                cand = progs[live].clone()
-                m = torch.arange(len(live), device=blocks.device)
-                row = cand[m, k[live], st[live]]
-                for col, d in edits[face]:
-                    row[:, col] += d
-                inside = ((row[:, 1:4] >= -half) & (row[:, 1:4] + row[:, 4:7] <= half)).all(1)
-                inside &= (row[:, 1:7] >= C.ARG_MIN).all(1) & (row[:, 1:7] <= C.ARG_MAX).all(1)
-                cand[m, k[live], st[live]] = row
-                same = inside.clone()
-                if bool(inside.any()):
-                    same[inside] = _draws_as(cand[inside], drawn[b[live[inside]]], size=size)
-                live, cand = live[same], cand[same]
-                progs[live] = cand
+    faces = list(edits)
+    slot = torch.full((len(faces), 2), 0, dtype=torch.long, device=blocks.device)  # (face, pair): column
+    delta = torch.zeros_like(slot)
+    for f, face in enumerate(faces):
+        for q, (col, d) in enumerate(edits[face]):
+            slot[f, q], delta[f, q] = col, d
+
+    def push(progs: torch.Tensor, face: torch.Tensor) -> torch.Tensor:
+        """Programs (M, K, 3, 8), each ``base``'s program ``j % len(base)`` with its part
+        (k, st) given face ``face[j]`` pushed out, as far as the drawing stays the same and
+        the box inside the grid."""
+        live = torch.arange(len(progs), device=blocks.device)
+        for _ in range(C.GRID_SIZE):
+            if not len(live):
+                break
+            j = live % len(n)  # the part's program
+            cand = progs[live].clone()
+            m = torch.arange(len(live), device=blocks.device)
+            row = cand[m, k[j], st[j]]
+            for q in (0, 1):  # a face's edit: one or two (column, delta) pairs (a zero delta: none)
+                row[m, slot[face[live], q]] += delta[face[live], q]
+            inside = ((row[:, 1:4] >= -half) & (row[:, 1:4] + row[:, 4:7] <= half)).all(1)
+            inside &= (row[:, 1:7] >= C.ARG_MIN).all(1) & (row[:, 1:7] <= C.ARG_MAX).all(1)
+            cand[m, k[j], st[j]] = row
+            same = inside.clone()
+            if bool(inside.any()):
+                same[inside] = _draws_as(cand[inside], drawn[b[j[inside]]], size=size)
+            live, cand = live[same], cand[same]
+            progs[live] = cand
         return progs
 
-    grown = torch.cat([push(list(edits))] + [push([face]) for face in edits])
+    every = base.clone()  # all faces in turn
+    for f in range(len(faces)):
+        every = push(every, torch.full((len(n),), f, dtype=torch.long, device=blocks.device))
+    # each face alone, all faces at once
+    each = push(base.repeat(len(faces), 1, 1, 1), torch.arange(len(faces), device=blocks.device).repeat_interleave(len(n)))
+    grown = torch.cat([every, each])
     part = n.repeat(len(edits) + 1)
     moved = (grown != base[part]).flatten(1).any(1)
     # one candidate per distinct (program, part): all faces and one face often agree
@@ -1000,37 +1017,37 @@ def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     its statement ID and the other any draw ID, their other arguments kept (a seat and
     the base under it written as one thick base): (S, K, 3, 8) and their shape
     indices (S,)."""
-    from itertools import product
-
     from img2prog.executor.refine import _id_mask
 
+    dev = blocks.device
     tok = blocks[..., 0]
     plain = _id_mask(tok[..., 0], C.VERTICAL_EXTENTS) & (tok[..., 1] == C.ID_VACANT) & (blocks[..., 0, 4] >= 2)
     plain &= (tok[:, -1:, 0] == C.ID_VACANT)  # room for the second half
     b, k = plain.nonzero(as_tuple=True)
-    out, owner = [], []
-    for cut, new, low in product(range(1, int(blocks[..., 0, 4].max()) if len(b) else 1), _PART_IDS, (0, 1)):
-        t = blocks[b, k, 0, 4]
-        sel = t > cut
-        if not bool(sel.any()):
-            continue
-        bb, kk = b[sel], k[sel]
-        row = blocks[bb, kk, 0]
-        lower, upper = row.clone(), row.clone()
-        lower[:, 4] = cut
-        upper[:, 1] += cut
-        upper[:, 4] -= cut
-        (upper if low == 0 else lower)[:, 0] = new
-        prog = blocks[bb].clone()
-        n = torch.arange(len(bb), device=blocks.device)
-        prog[n, kk, 0] = lower
-        prog[n, -1] = 0
-        prog[n, -1, 0] = upper
-        out.append(prog)
-        owner.append(bb)
-    if not out:
-        return blocks[:0], b[:0]
-    return _mask_unused(torch.cat(out)), torch.cat(owner)
+    if not len(b):
+        return blocks[:0], b
+    t = blocks[b, k, 0, 4]
+    ids = torch.tensor(_PART_IDS, device=dev)
+    # every (cut, new ID, which half, part) with the cut inside the part, in that order
+    cut, new, low, part = (x.flatten() for x in torch.meshgrid(
+        torch.arange(1, int(t.max()), device=dev), ids, torch.arange(2, device=dev),
+        torch.arange(len(b), device=dev), indexing="ij"))
+    ok = t[part] > cut
+    cut, new, low, part = cut[ok], new[ok], low[ok], part[ok]
+    bb, kk = b[part], k[part]
+    row = blocks[bb, kk, 0]
+    lower, upper = row.clone(), row.clone()
+    lower[:, 4] = cut
+    upper[:, 1] += cut
+    upper[:, 4] -= cut
+    upper[:, 0] = torch.where(low == 0, new, upper[:, 0])
+    lower[:, 0] = torch.where(low == 1, new, lower[:, 0])
+    prog = blocks[bb].clone()
+    n = torch.arange(len(bb), device=dev)
+    prog[n, kk, 0] = lower
+    prog[n, -1] = 0
+    prog[n, -1, 0] = upper
+    return _mask_unused(prog), bb
 
 
 def exact_share(programs: torch.Tensor, target: torch.Tensor, *, settled: bool = False,
