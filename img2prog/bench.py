@@ -24,13 +24,15 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
     """Shapes/s of the symbolic executor on ``count`` template programs (all categories).
 
     Measures, for each batch size, (a) block tensors -> voxels (what training and
-    inference use) and (b) program objects -> voxels (unrolling in Python included).
+    inference use), (b) the same with the segment drawings kept between calls
+    forgotten before each call (``_cold``: programs never seen before, as in training)
+    and (c) program objects -> voxels (unrolling in Python included).
     """
     import torch
 
     from img2prog.data.sampling import CATEGORIES, sample_program
     from img2prog.dsl.encoding import to_blocks
-    from img2prog.executor.symbolic import execute
+    from img2prog.executor.symbolic import execute, forget_kept_drawings
 
     device = torch.device(device or "cpu")
     progs = [sample_program(CATEGORIES[i % len(CATEGORIES)], np.random.default_rng([seed, i]))[0]
@@ -50,12 +52,19 @@ def bench_executor(*, count: int = 1024, batch_sizes=(1, 256), size: int = 32, s
                 execute(blocks[s:s + bs], size=size)
             sync()
 
+        def run_cold():
+            for s in range(0, count, bs):
+                forget_kept_drawings()
+                execute(blocks[s:s + bs], size=size)
+            sync()
+
         def run_objects():
             for s in range(0, count, bs):
                 execute(progs[s:s + bs], size=size, device=device)
             sync()
 
         out["shapes_per_s"][f"blocks_batch_{bs}"] = round(_rate(run_blocks, count, seconds))
+        out["shapes_per_s"][f"blocks_batch_{bs}_cold"] = round(_rate(run_cold, count, seconds))
         out["shapes_per_s"][f"programs_batch_{bs}"] = round(_rate(run_objects, count, seconds))
     out["load_average_after"] = round(os.getloadavg()[0], 2)  # other work on the cores skews the figures
     return out

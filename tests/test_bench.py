@@ -26,3 +26,12 @@ def test_bench_train_times_the_preset_asked_for(monkeypatch):
 def test_bench_train_bad_options(kw, msg):
     with pytest.raises(Img2ProgError, match=msg):
         bench_train(**kw)
+
+
+def test_bench_executor_reports_warm_cold_and_object_rates():
+    from img2prog.bench import bench_executor
+
+    out = bench_executor(count=6, batch_sizes=(1, 3), size=16, seconds=0.01)
+    assert set(out["shapes_per_s"]) == {f"{k}_{b}" for k in ("blocks_batch", "programs_batch") for b in (1, 3)} | {
+        "blocks_batch_1_cold", "blocks_batch_3_cold"}
+    assert all(v > 0 for v in out["shapes_per_s"].values())

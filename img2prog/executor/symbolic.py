@@ -392,6 +392,12 @@ _KEPT_ROWS = 4096
 """Drawings :func:`_kept` keeps per (kind, device, N): 4096 segments at 32^3 are 16 MB."""
 
 
+def forget_kept_drawings() -> None:
+    """Drop the segment drawings kept between calls (memory back; what a benchmark of
+    the cold path clears before each call)."""
+    _KEPT.clear()
+
+
 def _segment_voxels(rows: torch.Tensor, N: int, scale: float) -> tuple[torch.Tensor, torch.Tensor]:
     """The voxels of segment rows (L, 8) on an N^3 grid: (V,) row index, sorted, and
     (V,) flat voxel index.  Each segment is evaluated on the window of its bounding box
