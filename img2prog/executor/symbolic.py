@@ -343,53 +343,50 @@ def _disc_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (d1.unsqueeze(-1) + d2.unsqueeze(-2)) <= (rad * rad)[:, None, None]
 
 
-def _kept(kind: str, rows: torch.Tensor, cols: tuple[int, ...], N: int, draw) -> tuple[torch.Tensor, torch.Tensor]:
-    """The drawings ``draw(rows)`` of rows (L, 8) whose drawing depends on their values
-    ``cols`` alone, one per distinct row, and (L,) each row's index among them.
+def _segment_voxel_lists(rows: torch.Tensor, N: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The voxels of segment rows (L, 8) on an N^3 grid: (V,) the row of each, in row
+    order, and (V,) its flat index in one grid.
 
-    Drawings are kept (:data:`_KEPT_ROWS` per kind, grid and device): a search's
-    candidates share most of their parts (a star base's spokes in every candidate),
-    and a segment costs a few dozen tensor operations where a box costs a few
-    (kept tilted backs and discs measured no faster: their drawing is vectorised).  Values outside -128..127 (a part copied far
-    out of the grid) are drawn and not kept.
+    Each distinct row's voxels are kept (:data:`_KEPT_ROWS` rows per grid and device):
+    a search's candidates share their segments (a star base's spokes in every
+    candidate), and a segment costs a few dozen tensor operations where a box costs a
+    few.  Rows with values outside -128..127 (a segment copied far out of the grid) are
+    drawn and not kept.
     """
     dev = rows.device
-    v = rows[:, list(cols)] + 128  # a byte each: the key
+    v = rows[:, 1:] + 128  # the ID is 17 throughout: the other 7 values, a byte each, are the key
     if bool(((v < 0) | (v > 255)).any()):
-        return draw(rows), torch.arange(len(rows), device=dev)
-    key, inv = torch.unique((v * _BYTE_WEIGHTS[:len(cols)].to(dev)).sum(1), return_inverse=True)
+        return _segment_voxels(rows, N, C.GRID_SIZE / N)
+    key, inv = torch.unique((v * _BYTE_WEIGHTS.to(dev)).sum(1), return_inverse=True)
     keys = key.tolist()
-    cache = _KEPT.setdefault((kind, dev, N), {})
+    cache = _KEPT.setdefault((dev, N), {})
     miss = [i for i, k in enumerate(keys) if k not in cache]
     new = {}
     if miss:
         first = torch.full((len(keys),), len(rows), device=dev).scatter_reduce(
             0, inv, torch.arange(len(rows), device=dev), "amin")  # a row of each key
-        todo = rows.index_select(0, first.index_select(0, torch.tensor(miss, device=dev)))
-        new = {keys[i]: g for i, g in zip(miss, draw(todo).unbind(0))}
-    grids = torch.stack([new[k] if k in new else cache[k] for k in keys])
+        seg, flat = _segment_voxels(rows.index_select(0, first[miss]), N, C.GRID_SIZE / N)
+        new = dict(zip((keys[i] for i in miss), flat.split(torch.bincount(seg, minlength=len(miss)).tolist())))
+    lists = [new[k] if k in new else cache[k] for k in keys]
     if len(cache) + len(new) > _KEPT_ROWS:
         cache.clear()
     if len(new) <= _KEPT_ROWS:
         cache.update(new)
-    return grids, inv
-
-
-def _segment_words(rows: torch.Tensor, N: int, word: torch.dtype, chunk: int = 1024) -> torch.Tensor:
-    """Segment rows (L, 8) -> (L, N, N, words) packed drawings, ``chunk`` grids at a time."""
-    out = []
-    for s in range(0, len(rows), chunk):
-        seg, flat = _segment_voxels(rows[s:s + chunk], N, C.GRID_SIZE / N)
-        occ = torch.zeros(min(chunk, len(rows) - s), N, N, N, dtype=torch.bool, device=rows.device)
-        occ.view(-1)[flat + seg * N ** 3] = True
-        out.append(_pack(occ, word))
-    return torch.cat(out)
+    # row j's voxels: those of its key, in order
+    count = torch.tensor([len(t) for t in lists], device=dev)
+    every = torch.cat(lists)
+    cj = count.index_select(0, inv)
+    end = cj.cumsum(0)
+    total = int(end[-1])
+    j = torch.searchsorted(end, torch.arange(total, device=dev), right=True)
+    at = (count.cumsum(0) - count).index_select(0, inv) - (end - cj)  # first voxel of row j's key, less row j's start
+    return j, every.index_select(0, at.index_select(0, j) + torch.arange(total, device=dev))
 
 
 _BYTE_WEIGHTS = 1 << torch.arange(0, 56, 8)
 _KEPT: dict = {}
 _KEPT_ROWS = 4096
-"""Drawings :func:`_kept` keeps per (kind, device, N): 4096 segments at 32^3 are 16 MB."""
+"""Segments whose voxels :func:`_segment_voxel_lists` keeps per (device, N) (a few MB)."""
 
 
 def forget_kept_drawings() -> None:
@@ -532,25 +529,28 @@ def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool 
                 acc[:k].bitwise_or_(t)
             start += k
 
-    # the free segments, OR-ed in by rank within their shape
-    if n_seg:
-        lo = n_term + n_back
-        ss = shape[lo:lo + n_seg]
-        grids, which = _kept("segment", rows[lo:lo + n_seg], tuple(range(1, C.ROW_WIDTH)), N,
-                             lambda r: _segment_words(r, N, word))
-        sslot = slot.index_select(0, ss)
-        _, srank = _starts(ss, B)
-        for r in range(int(srank.max()) + 1):
-            sel = (srank == r).nonzero(as_tuple=True)[0]
-            idx = sslot.index_select(0, sel)
-            acc.index_copy_(0, idx, acc.index_select(0, idx) | grids.index_select(0, which.index_select(0, sel)))
-
     # unpack: back to batch order, then each byte to 8 bools through the table
     by = acc.view(torch.uint8).index_select(0, slot)  # (B, N, N, nb)
-    if packed:
+    if packed and not n_seg:
         return by
-    occ = tab["unpack"].index_select(0, by.view(-1).int()).view(torch.bool).view(B, N, N, nb * 8)
-    return occ[..., :N].contiguous() if nb * 8 != N else occ
+
+    def unpack(b: torch.Tensor) -> torch.Tensor:
+        occ = tab["unpack"].index_select(0, b.reshape(-1).int()).view(torch.bool).view(len(b), N, N, nb * 8)
+        return occ[..., :N].contiguous() if nb * 8 != N else occ
+
+    # free segments
+    lo = n_term + n_back
+    seg_shape = shape[lo:lo + n_seg]
+    row, flat = _segment_voxel_lists(rows[lo:lo + n_seg], N) if n_seg else (shape[:0], shape[:0])
+    if packed:  # only the shapes with segments are unpacked, drawn on and packed again
+        sb, local = torch.unique_consecutive(seg_shape, return_inverse=True)  # rows are shape-major
+        occ = unpack(by.index_select(0, sb))
+        occ.view(-1)[flat + local.index_select(0, row) * N ** 3] = True
+        return by.index_copy_(0, sb, _pack(occ, torch.uint8))
+    occ = unpack(by)
+    if n_seg:
+        occ.view(-1)[flat + seg_shape.index_select(0, row) * N ** 3] = True
+    return occ
 
 
 @torch.no_grad()
