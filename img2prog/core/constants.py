@@ -98,6 +98,12 @@ LINE_REFIT_MIN_IOU: float = 0.8
 """Segments are refitted only in shapes drawn at least this well (a near miss: a spoke
 off); a real shape far from every program would pay about 1,500 edits a segment for
 little (0.37 s a Pix3D chair)."""
+SPOKE_REFIT_COPIES: tuple[int, ...] = (3, 4, 5, 6)
+"""The copies a star's loop of spokes is refitted with (:func:`img2prog.executor.refine.spoke_merges`:
+the executor turns a segment's copies by 360 / clamp(n, 3, 6) degrees)."""
+SPOKE_REFIT_REACH: int = 1
+"""Spokes starting within this many voxels (along each axis) of one another are one star's."""
+
 LOOP_REFIT: tuple[int, int] = (5, 26)
 """The loop refit's wraps (:func:`img2prog.executor.refine.refit_loops`): up to 5 copies,
 the copies spanning up to 26 voxels along one axis (318 wraps per part)."""

@@ -810,6 +810,70 @@ def missed_parts(target: torch.Tensor, blocks: torch.Tensor, *, ids=C.MISSED_PAR
     return torch.stack(cands), torch.tensor(owner, dtype=torch.long, device=dev)
 
 
+def spoke_merges(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A star base's spokes written as two rotation loops of fewer copies, or as a loop
+    and a lone spoke beside it: for every spoke (a segment alone or in a rotation loop)
+    of programs (B, K, 3, 8), the program with every spoke starting within
+    ``C.SPOKE_REFIT_REACH`` voxels of its start dropped and one rotation loop of it put
+    in their place, ``C.SPOKE_REFIT_COPIES`` copies.  Returns (M, K, 3, 8) and their
+    shape indices (M,)."""
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    tok = blocks[:, :, 0, 0]
+    looped = (tok == C.ID_ROTATE) & (blocks[:, :, 1, 0] == C.ID_LINE)
+    spoke = looped | ((tok == C.ID_LINE) & (blocks[:, :, 1, 0] == C.ID_VACANT))
+    row = torch.where(looped[..., None], blocks[:, :, 1], blocks[:, :, 0])  # (B, K, 8) each block's segment
+    b, j = spoke.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks[:0], b
+    start = row[..., 1:4]
+    near = ((start[b] - start[b, j][:, None]).abs() <= C.SPOKE_REFIT_REACH).all(-1) & spoke[b]  # (S, K) dropped
+    copies = torch.tensor(C.SPOKE_REFIT_COPIES, device=dev)
+    n = len(copies)
+    keep = ~near.repeat_interleave(n, 0)
+    # the kept blocks first, in order, then the new loop, then vacant blocks
+    order = torch.sort((~keep).long(), dim=1, stable=True).indices
+    src = blocks[b].repeat_interleave(n, 0)
+    cand = src.gather(1, order[..., None, None].expand_as(src)) * keep.gather(1, order)[..., None, None]
+    at = keep.sum(1)
+    ok = at < K  # room for the loop
+    loop = torch.zeros(len(cand), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=dev)
+    loop[:, 0, 0], loop[:, 0, 1], loop[:, 0, 2] = C.ID_ROTATE, copies.repeat(len(b)), 1
+    loop[:, 1] = row[b, j].repeat_interleave(n, 0)
+    m = torch.arange(len(cand), device=dev)[ok]
+    cand[m, at[ok]] = loop[ok]
+    return cand[ok], b.repeat_interleave(n)[ok]
+
+
+@torch.no_grad()
+def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Refit the stars of programs not drawing their target exactly (drawn with an IoU
+    of at least ``C.LINE_REFIT_MIN_IOU``): every :func:`spoke_merges` rewrite scored,
+    the best kept where it raises the IoU (a star of six spokes written as loops of two
+    and three: no edit of one loop's count or spoke reaches it).
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N = target.shape[-1]
+    blocks = blocks.clone()
+    drawn = execute(blocks, size=N)
+    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    live = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)).nonzero(as_tuple=True)[0]
+    if not len(live):
+        return blocks
+    cand, own = spoke_merges(blocks[live])
+    if not len(cand):
+        return blocks
+    occ = execute(cand, size=N)
+    t = target[live[own]]
+    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+    first = first_best(score, own, cur[live])
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[live[won]] = cand[first[won]]
+    return blocks
+
+
 @torch.no_grad()
 def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     """Repeat a part the program draws once, where the target has its copies.

@@ -795,7 +795,7 @@ def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: tor
     program they move polished again; only the shapes ``rows`` when given.
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
     from img2prog.executor.refine import (polish_programs, refit_backs, refit_bars_on_beams, refit_lines,
-                                          refit_loops, unwrap_single_loops)
+                                          refit_loops, refit_spokes, unwrap_single_loops)
 
     blocks = blocks.clone()
     if rows is not None:
@@ -803,7 +803,8 @@ def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: tor
             blocks[rows] = _refit(target[rows], blocks[rows], polish=polish)
         return blocks
     plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
-    fit = refit_bars_on_beams(target, refit_loops(target, refit_lines(target, refit_backs(target, plain))))
+    fit = refit_lines(target, refit_spokes(target, refit_backs(target, plain)))
+    fit = refit_bars_on_beams(target, refit_loops(target, fit))
     moved = (fit != plain).flatten(1).any(1).nonzero(as_tuple=True)[0]
     if len(moved):
         blocks[moved] = polish_programs(target[moved], fit[moved], rounds=polish)

@@ -1345,3 +1345,39 @@ def test_tops_between_flanks_as_one_rectangle():
                 "For(2, Translation, u=(0, 0, 17))\n  Draw(HorizontalBar, Cuboid, P=(-4, -8, -10), G=(2, 16, 3))\nEndFor")
     assert torch.equal(execute(tops_between_flanks_as_one(over)), execute(label))
     assert torch.equal(tops_between_flanks_as_one(over)[:, 0, 0], label[:, 0, 0])
+
+
+STAR_CHAIR = """
+Draw(Top, Rectangle, P=(-4, -1, 0), G=(2, 6, 8))
+Draw(Support, Cylinder, P=(-11, -1, 0), G=(7, 2))
+{spokes}
+Draw(Back, Cuboid, P=(-2, 2, -8), G=(15, 3, 16, 2))
+"""
+SIX_SPOKES = "For(6, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -1, 7, 1))\nEndFor"
+
+
+@pytest.mark.parametrize("read", [
+    # held-out chair 4026 (stream 22000003) as the budget pair read it: loops of two and three
+    "For(2, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -7, 4, 1))\nEndFor\n"
+    "For(3, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -1, 7, 1))\nEndFor",
+    # a loop of five and a lone spoke starting a voxel away (chair 4493 of stream 4000003, alike)
+    "Draw(Leg, Line, P=(-12, 0, 0), G=(-12, -1, 7, 1))\n"
+    "For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -1, 7, 1))\nEndFor"])
+def test_refit_spokes_writes_a_star_as_one_loop(read):
+    from img2prog.executor.refine import refit_spokes, spoke_merges
+
+    label = settle_programs(_text(STAR_CHAIR.format(spokes=SIX_SPOKES)))
+    wrong = settle_programs(_text(STAR_CHAIR.format(spokes=read)))
+    target = execute(label)
+    assert float(iou_batch(target, execute(wrong))[0]) < 1
+    got = refit_spokes(target, wrong)
+    assert torch.equal(settle_programs(got), label)
+    # the rewrites: each spoke as one loop of 3 to 6 copies, the spokes near it gone
+    cand, own = spoke_merges(wrong)
+    assert len(cand) == 2 * len(C.SPOKE_REFIT_COPIES) and bool((own == 0).all())
+    assert all(int((c[:, 0, 0] == C.ID_ROTATE).sum() + (c[:, 0, 0] == C.ID_LINE).sum()) == 1 for c in cand)
+    # a star drawn right, and a shape the star does not fit (drawn below the refit's IoU), are left alone
+    assert torch.equal(refit_spokes(target, label), label)
+    far = torch.zeros_like(target)
+    far[0, :4, :4, :4] = True
+    assert torch.equal(refit_spokes(far, wrong), wrong)
