@@ -857,8 +857,7 @@ def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
 
     N = target.shape[-1]
     blocks = blocks.clone()
-    drawn = execute(blocks, size=N)
-    cur = count_true(drawn & target) / count_true(drawn | target).clamp(min=1)
+    cur, _ = _near_misses(target, blocks, C.LINE_REFIT_MIN_IOU)
     live = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)).nonzero(as_tuple=True)[0]
     if not len(live):
         return blocks
