@@ -236,13 +236,8 @@ def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     n1 = blocks[:, 1].clamp(0, C.MAX_FOR_TIMES)
     inner = torch.where(kind == 3, blocks[:, C.ROW_WIDTH + 1].clamp(0, C.MAX_FOR_TIMES), 1)
     count = torch.where(kind >= 2, n1, 1) * inner * (kind != 0)
-    # the block of each copy (only real rows are built): repeat_interleave(count), but by
-    # searchsorted, as repeat_interleave's CPU kernel goes multi-threaded at any size (a
-    # thread wake-up per call: milliseconds when the cores are busy)
-    end = count.cumsum(0)
-    R = int(end[-1]) if end.numel() else 0
-    blk = torch.searchsorted(end, torch.arange(R, device=dev), right=True)
-    q = torch.arange(R, device=dev) - (end - count).index_select(0, blk)  # copy index in its block
+    blk, q = _ragged(count)  # the block of each copy (only real rows are built), its index there
+    R = len(blk)
     kind, inner, n1 = kind.index_select(0, blk), inner.index_select(0, blk), n1.index_select(0, blk)
     blocks = blocks.index_select(0, blk)  # (R, 24)
     step = (kind >= 2).long() + (kind == 3).long()  # the primitive sits at step 0, 1 or 2
@@ -265,6 +260,17 @@ def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         r[:, 6] = r[:, 3] + torch.round(dy * sin + dz * cos).long()
         rows.index_copy_(0, seg, r)
     return rows, torch.div(blk, K, rounding_mode="floor")
+
+
+def _ragged(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(n,) counts -> (sum,) owner ``repeat_interleave(arange(n), count)`` and (sum,) each
+    entry's index within its owner.  By searchsorted: repeat_interleave's CPU kernel
+    goes multi-threaded at any size (a thread wake-up per call: milliseconds when the
+    cores are busy)."""
+    end = count.cumsum(0)
+    total = int(end[-1]) if end.numel() else 0
+    owner = torch.searchsorted(end, torch.arange(total, device=count.device), right=True)
+    return owner, torch.arange(total, device=count.device) - (end - count).index_select(0, owner)
 
 
 def _starts(shape: torch.Tensor, B: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -374,13 +380,9 @@ def _segment_voxel_lists(rows: torch.Tensor, N: int) -> tuple[torch.Tensor, torc
         cache.update(new)
     # row j's voxels: those of its key, in order
     count = torch.tensor([len(t) for t in lists], device=dev)
-    every = torch.cat(lists)
-    cj = count.index_select(0, inv)
-    end = cj.cumsum(0)
-    total = int(end[-1])
-    j = torch.searchsorted(end, torch.arange(total, device=dev), right=True)
-    at = (count.cumsum(0) - count).index_select(0, inv) - (end - cj)  # first voxel of row j's key, less row j's start
-    return j, every.index_select(0, at.index_select(0, j) + torch.arange(total, device=dev))
+    j, p = _ragged(count.index_select(0, inv))
+    first = (count.cumsum(0) - count).index_select(0, inv)  # where each row's key's voxels begin
+    return j, torch.cat(lists).index_select(0, first.index_select(0, j) + p)
 
 
 _BYTE_WEIGHTS = 1 << torch.arange(0, 56, 8)
