@@ -133,9 +133,10 @@ def test_shipped_weights_fit_the_budget():
 
 
 @pytest.mark.skipif(not shipped_weights(SECOND_GENERATOR).is_file(), reason="no shipped second generator")
-# drawn at IoU 0.987 (1688, drawn exactly but as no template would, was here too: the prior
-# check's growing stage now lets the first read it alone, tests/test_prior.py)
-@pytest.mark.parametrize("index", [4402])
+# one of three such shapes of the stream (4402 was here until the seat-column refit and
+# the settling rules for readings of the same drawing let the first read it alone; 1688,
+# drawn exactly but as no template would, until the prior check's growing stage did)
+@pytest.mark.parametrize("index", [2659])
 def test_shipped_pair_reads_shapes_its_first_misreads(index):
     from img2prog.testing import held_out_shape
 

@@ -103,6 +103,15 @@ SPOKE_REFIT_COPIES: tuple[int, ...] = (3, 4, 5, 6)
 the executor turns a segment's copies by 360 / clamp(n, 3, 6) degrees)."""
 SPOKE_REFIT_REACH: int = 1
 """Spokes starting within this many voxels (along each axis) of one another are one star's."""
+COLUMN_REFIT_MIN_IOU: float = 0.98
+"""Seat, support and base are refitted layer by layer (:func:`img2prog.executor.refine.refit_columns`)
+only in shapes drawn at least this well: a thin support or base a voxel narrower or wider
+than what a network merged it into is worth a fraction of a percent of IoU."""
+MISSED_STAR_ENDS: int = 6
+"""A missed star's first spoke is tried to each of this many missing voxels farthest from
+the column's axis on the lowest missing layer (:func:`img2prog.executor.refine.add_missed_stars`)."""
+COLUMN_REFIT_REACH: int = 2
+"""The column refit fits this many voxels above and below the column's parts as well."""
 
 LOOP_REFIT: tuple[int, int] = (5, 26)
 """The loop refit's wraps (:func:`img2prog.executor.refine.refit_loops`): up to 5 copies,

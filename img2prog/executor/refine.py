@@ -30,6 +30,8 @@ The steps, in the order inference runs them:
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from img2prog.core import constants as C
@@ -845,12 +847,41 @@ def spoke_merges(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return cand[ok], b.repeat_interleave(n)[ok]
 
 
+def spoke_turns(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A star written from another of its spokes: for every rotation loop of a segment
+    in programs (B, K, 3, 8), the program with the segment's second end point turned
+    about its first as the loop turns copy q (q = 1 .. period - 1).  The copies are
+    rounded, so a star drawn from its second spoke is not the star drawn from its first,
+    and no one-voxel move of the end point gets from one to the other.  Returns
+    (M, K, 3, 8) and their shape indices (M,)."""
+    from img2prog.executor.symbolic import turn
+
+    looped = (blocks[:, :, 0, 0] == C.ID_ROTATE) & (blocks[:, :, 1, 0] == C.ID_LINE)
+    b, j = looped.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks[:0], b
+    period = blocks[b, j, 0, 1].clamp(3, 6)
+    q = torch.arange(1, 6, device=blocks.device)
+    b, j, q = b.repeat_interleave(len(q)), j.repeat_interleave(len(q)), q.repeat(len(period))
+    keep = q < period.repeat_interleave(5)
+    b, j, q = b[keep], j[keep], q[keep]
+    cos, sin = turn(blocks[b, j, 0, 1].clamp(3, 6), q)
+    seg = blocks[b, j, 1]
+    dy, dz = (seg[:, 5] - seg[:, 2]).double(), (seg[:, 6] - seg[:, 3]).double()
+    cand = blocks[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, j, 1, 5] = (seg[:, 2] + torch.round(dy * cos - dz * sin).long()).clamp(C.ARG_MIN, C.ARG_MAX)
+    cand[n, j, 1, 6] = (seg[:, 3] + torch.round(dy * sin + dz * cos).long()).clamp(C.ARG_MIN, C.ARG_MAX)
+    return cand, b
+
+
 @torch.no_grad()
 def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     """Refit the stars of programs not drawing their target exactly (drawn with an IoU
-    of at least ``C.LINE_REFIT_MIN_IOU``): every :func:`spoke_merges` rewrite scored,
-    the best kept where it raises the IoU (a star of six spokes written as loops of two
-    and three: no edit of one loop's count or spoke reaches it).
+    of at least ``C.LINE_REFIT_MIN_IOU``): every :func:`spoke_merges` and
+    :func:`spoke_turns` rewrite scored, the best kept where it raises the IoU (a star of
+    six spokes written as loops of two and three, or from its second spoke: no edit of
+    one loop's count or spoke reaches it).
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import count_true
@@ -861,7 +892,8 @@ def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     live = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)).nonzero(as_tuple=True)[0]
     if not len(live):
         return blocks
-    cand, own = spoke_merges(blocks[live])
+    (cand, own), (turned, by) = spoke_merges(blocks[live]), spoke_turns(blocks[live])
+    cand, own = torch.cat([cand, turned]), torch.cat([own, by])
     if not len(cand):
         return blocks
     occ = execute(cand, size=N)
@@ -870,6 +902,190 @@ def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     first = first_best(score, own, cur[live])
     won = (first < len(cand)).nonzero(as_tuple=True)[0]
     blocks[live[won]] = cand[first[won]]
+    return blocks
+
+
+@torch.no_grad()
+def add_missed_stars(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Add the star a program misses under its seat column: a rotation loop of
+    ``C.SPOKE_REFIT_COPIES`` copies of one segment from the column's axis, for programs
+    with no rotation loop, room for a block and voxels of their target missing; the
+    segment starts on the axis at the bottom face of a support or base or the top layer
+    of the missing voxels and ends at one of the ``C.MISSED_STAR_ENDS`` missing voxels of the bottom layer farthest
+    from the axis.  The best is kept where it raises the IoU; :func:`refit_lines` then
+    refits its spoke.  (A star of three thin spokes under a support: two or three
+    connected groups of missing voxels, which :func:`missed_parts` boxes do not draw.)
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N, K = target.shape[-1], blocks.shape[1]
+    unit, half = C.GRID_SIZE // N, C.GRID_SIZE // 2
+    target = target.bool()
+    blocks = blocks.clone()
+    tok = blocks[:, :, 0, 0]
+    column = (tok == C.ID_SUPPORT_CYLINDER) | (tok == C.ID_SUPPORT_CUBOID) | _id_mask(tok, C.BASE_OF_SUPPORT.values())
+    cur, _ = _near_misses(target, blocks, C.LINE_REFIT_MIN_IOU)
+    ok = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU) & (tok == C.ID_VACANT).any(1) & column.any(1)
+          & ~(tok == C.ID_ROTATE).any(1))
+    live = ok.nonzero(as_tuple=True)[0]
+    if not len(live):
+        return blocks
+    missing = target[live] & ~execute(blocks[live], size=N)
+    cands, owner = [], []
+    copies = torch.tensor(C.SPOKE_REFIT_COPIES, device=blocks.device)
+    for n, b in enumerate(live.tolist()):
+        where = missing[n].nonzero()  # (V, 3) voxel indices
+        if not len(where):
+            continue
+        axis = blocks[b, int(column[b].long().argmax()), 0, 2:4]
+        ref = where * unit - half  # reference units
+        low = ref[:, 0] == ref[:, 0].min()
+        far = ((ref[low, 1:] - axis) ** 2).sum(1)
+        ends = ref[low][far.argsort(descending=True)[:C.MISSED_STAR_ENDS]]
+        free = int((blocks[b, :, 0, 0] != C.ID_VACANT).sum())
+        bottoms = blocks[b, column[b], 0, 1].tolist()
+        for s0 in sorted({int(ref[:, 0].max()), *bottoms}):
+            for e in ends.tolist():
+                loop = torch.zeros(len(copies), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+                loop[:, 0, 0], loop[:, 0, 1], loop[:, 0, 2] = C.ID_ROTATE, copies, 1
+                loop[:, 1] = torch.tensor([C.ID_LINE, s0, *axis.tolist(), *e, 1], device=blocks.device)
+                cand = blocks[b].repeat(len(copies), 1, 1, 1)
+                cand[:, free] = loop
+                cands.append(cand)
+                owner += [b] * len(copies)
+    if not cands:
+        return blocks
+    cand, own = torch.cat(cands), torch.tensor(owner, device=blocks.device)
+    occ, t = execute(cand, size=N), target[own]
+    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+    best = first_best(score, own, cur)
+    won = (best < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[best[won]]
+    return blocks
+
+
+_COLUMN_KINDS = {  # a centred cross-section's kind -> (top, support, base) ID; 0: no such part
+    0: (C.ID_TOP_SQUARE, C.ID_SUPPORT_CUBOID, C.ID_BASE_SQUARE),
+    1: (C.ID_TOP_CIRCLE, C.ID_SUPPORT_CYLINDER, C.ID_BASE_CIRCLE),
+    2: (C.ID_TOP_RECTANGLE, 0, 0),
+}
+_COLUMN_IDS = frozenset(i for ids in _COLUMN_KINDS.values() for i in ids if i)
+
+
+@functools.lru_cache(maxsize=64)
+def _cross_sections(N: int, c1: int, c2: int, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every centred cross-section a column part draws about (c1, c2): (S, 3) int64
+    ``(kind, r1, r2)`` (kind 0 square, 1 disc, 2 rectangle of radii r1 != r2), (S, N, N)
+    bool its one-layer drawing, as the executor draws it, and (S,) its voxel count
+    (kept: a search asks for the same few axes again and again)."""
+    from img2prog.executor.symbolic import execute
+
+    r = range(1, C.GRID_SIZE // 2 + 1)
+    kinds = torch.tensor([(0, a, 0) for a in r] + [(1, a, 0) for a in r] + [(2, a, b) for a in r for b in r if a != b],
+                         dtype=torch.long, device=device)
+    rows = torch.zeros(len(kinds), 1, C.NUM_STEPS, C.ROW_WIDTH, dtype=torch.long, device=device)
+    top = torch.tensor([ids[0] for ids in _COLUMN_KINDS.values()], device=device)
+    rows[:, 0, 0, 0] = top[kinds[:, 0]]
+    rows[:, 0, 0, 1:5] = torch.tensor([-C.GRID_SIZE // 2, c1, c2, C.GRID_SIZE // N], device=device)
+    rows[:, 0, 0, 5:7] = kinds[:, 1:]
+    masks = execute(rows, size=N)[:, 0]
+    return kinds, masks, masks.flatten(1).sum(1)
+
+
+def _column_parts(err: torch.Tensor, kinds: torch.Tensor, size: torch.Tensor, lo: int,
+                  floor: int) -> list[tuple[int, int, int, int]]:
+    """Layers ``lo``, lo + 1, ... of a column, with the (L, S + 1) wrong voxels of each
+    cross-section drawn in each (the last: none), as parts: runs of layers from the top
+    down, each as long as one cross-section is among the best of every layer of it; a
+    run that none fits draws nothing, the first that draws is the top, one ending on the
+    ``floor`` layer the base, the others supports, each the largest (``size``, (S,))
+    of its best cross-sections its part can be, else the one its part can be with the
+    fewest wrong voxels over the run (a support a rectangle would fit better).  Returns
+    ``(ID, first layer, last layer, cross-section index)`` per part."""
+    feasible = err == err.amin(1, keepdim=True)
+    runs, i = [], feasible.shape[0] - 1
+    while i >= 0:
+        fit, j = feasible[i].clone(), i
+        while j > 0 and bool((fit & feasible[j - 1]).any()):
+            j -= 1
+            fit &= feasible[j]
+        runs.append((j, i, fit))
+        i = j - 1
+    parts = []
+    for j, i, fit in runs:
+        if bool(fit[-1]):
+            continue
+        role = 0 if not parts else (2 if lo + j == floor else 1)
+        ids = torch.tensor([_COLUMN_KINDS[int(k)][role] for k in range(3)], device=kinds.device)
+        part = ids[kinds[:, 0]]
+        ok = fit[:-1] & (part > 0)
+        if bool(ok.any()):
+            s = int(torch.where(ok, size, -1).argmax())
+        else:
+            s = int(torch.where(part > 0, err[j:i + 1, :-1].sum(0), err.new_tensor(2 ** 62)).argmin())
+        parts.append((int(part[s]), lo + j, lo + i, s))
+    return parts
+
+
+@torch.no_grad()
+def refit_columns(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Refit the seat, supports and base (the column of parts drawn alone, centred on
+    one a0 axis) of programs not drawing their target exactly, layer by layer.
+
+    A network merges a thin support and the base under it, or a seat, its support and
+    a base, into one part where they differ by a voxel of radius: no face move splits a
+    part.  For each such shape (drawn with an IoU of at least ``C.COLUMN_REFIT_MIN_IOU``)
+    the column's parts, and boxes drawn alone centred on its axis, are taken out; each
+    layer from ``C.COLUMN_REFIT_REACH`` voxels under them to as far above gets the
+    centred squares, discs and rectangles that, over the rest of the program, draw it
+    with the fewest wrong voxels (:func:`_column_parts`); the program with the parts so
+    found is kept where it raises the IoU.
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.symbolic import execute, row_bounds
+    from img2prog.metrics.shape import count_true
+
+    N, K = target.shape[-1], blocks.shape[1]
+    unit, half = C.GRID_SIZE // N, C.GRID_SIZE // 2
+    target = target.bool()
+    blocks = blocks.clone()
+    cur, _ = _near_misses(target, blocks, C.COLUMN_REFIT_MIN_IOU)
+    ids, alone = blocks[:, :, 0, 0], blocks[:, :, 1, 0] == C.ID_VACANT
+    core = alone & _id_mask(ids, _COLUMN_IDS)
+    live = (((cur < 1) & (cur >= C.COLUMN_REFIT_MIN_IOU)) & core.any(1)).nonzero(as_tuple=True)[0]
+    cands, owner = [], []
+    for b in live.tolist():
+        first = blocks[b, int(core[b].long().argmax()), 0]
+        c1, c2 = int(first[2]), int(first[3])
+        bounds = row_bounds(blocks[b, :, 0])
+        centred = (bounds[:, 1] + bounds[:, 4] == 2 * (c1 + C.CENTER)) & (bounds[:, 2] + bounds[:, 5] == 2 * (c2 + C.CENTER))
+        col = alone[b] & centred & (core[b] | _id_mask(ids[b], C.CORNER_CUBOIDS | {C.ID_SIDEBOARD}))
+        rest = blocks[b, ~col & (ids[b] != C.ID_VACANT)]
+        drawn = execute(rest[None], size=N)[0]
+        lo = max(0, int(bounds[col, 0].min()) // unit - C.COLUMN_REFIT_REACH)  # bounds from the grid's corner
+        hi = min(N, -(-int(bounds[col, 3].max()) // unit) + C.COLUMN_REFIT_REACH)
+        kinds, masks, size = _cross_sections(N, c1, c2, blocks.device)
+        t, d = target[b, lo:hi], drawn[lo:hi]  # (L, N, N)
+        err = torch.cat([((masks[None] | d[:, None]) ^ t[:, None]).flatten(2).sum(2),
+                         (d ^ t).flatten(1).sum(1, keepdim=True)], 1)  # (L, S + 1)
+        occupied = target[b].flatten(1).any(1).nonzero(as_tuple=True)[0]
+        parts = _column_parts(err, kinds, size, lo, int(occupied[0]))
+        if not parts or len(rest) + len(parts) > K:
+            continue
+        new = torch.zeros(len(parts), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+        for n, (pid, j, i, s) in enumerate(parts):
+            new[n, 0, :7] = torch.tensor([pid, j * unit - half, c1, c2, (i - j + 1) * unit, *kinds[s, 1:].tolist()])
+        pad = blocks.new_zeros(K - len(rest) - len(parts), C.NUM_STEPS, C.ROW_WIDTH)
+        cands.append(torch.cat([rest, new, pad]))
+        owner.append(b)
+    if not cands:
+        return blocks
+    cand, own = torch.stack(cands), torch.tensor(owner, device=blocks.device)
+    occ, t = execute(cand, size=N), target[own]
+    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+    best = first_best(score, own, cur)
+    won = (best < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[best[won]]
     return blocks
 
 
@@ -1996,9 +2212,11 @@ def straighten_steps(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: i
 def grid_diagonal_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                          drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a loop of two copies stepping diagonally, ``u + v`` along two axes, with the
-    same part drawn alone at the two other corners (``+u`` and ``+v``), as the 2 x 2 grid
-    of nested loops over it, where that draws the same (four chair beams written as a
-    diagonal pair and two single beams).  Templates write such grids as nested loops.
+    same part drawn alone at the two other corners (``+u`` and ``+v``; for a
+    corner-anchored box, any such box of its arguments), as the 2 x 2 grid of nested loops over the loop's part, where that
+    draws the same (four chair beams written as a diagonal pair and two single beams;
+    four legs as a diagonal pair and two beams: stream-25 shape 2410).  Templates write
+    such grids as nested loops.
     (B, K, 3, 8) -> same."""
     K, dev = blocks.shape[1], blocks.device
 
@@ -2013,7 +2231,10 @@ def grid_diagonal_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
             axes = step.nonzero()[:, 0].tolist()
             u, v = torch.zeros(3, dtype=step.dtype, device=dev), torch.zeros(3, dtype=step.dtype, device=dev)
             u[axes[0]], v[axes[1]] = step[axes[0]], step[axes[1]]
-            same = plain[m] & (sub[m, :, 0, 0] == part[0]) & (sub[m, :, 0, 4:] == part[4:]).all(-1)
+            # a corner-anchored part's corners any such box of its arguments (legs written as beams)
+            kin = (sub[m, :, 0, 0] == part[0]) | (_id_mask(sub[m, :, 0, 0], C.CORNER_CUBOIDS)
+                                                  & (int(part[0]) in C.CORNER_CUBOIDS))
+            same = plain[m] & kin & (sub[m, :, 0, 4:] == part[4:]).all(-1)
             at_u = same & (sub[m, :, 0, 1:4] == part[1:4] + u).all(-1)
             at_v = same & (sub[m, :, 0, 1:4] == part[1:4] + v).all(-1)
             if not (bool(at_u.any()) and bool(at_v.any())):
@@ -2082,7 +2303,10 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     the seat -- where the drawing stays.  Templates build a club chair so (a seat wider
     than its support, arm panels from the seat up, once :func:`raise_hidden_bottoms`
     has run); a generator may write the support up through the seat and the panels
-    down beside it.  Needs a vacant block.  (B, K, 3, 8) -> same."""
+    down beside it.  Panels starting at the bottom of a top square above the floor,
+    on no part as wide as they are, leave no support: the square is the seat (stream-24
+    shape 930).  Else needs a vacant block.
+    (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
     B = blocks.shape[0]
@@ -2092,13 +2316,17 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
             & (head[..., 4] > 0) & (body[..., 0] == C.ID_SIDEBOARD) & (blocks[:, :, 2, 0] == C.ID_VACANT))
     room = (head[..., 0] == C.ID_VACANT).any(1)
-    b, i, j = (square[:, :, None] & pair[:, None, :] & room[:, None, None]).nonzero(as_tuple=True)
+    b, i, j = (square[:, :, None] & pair[:, None, :]).nonzero(as_tuple=True)
     sq, arm, step = head[b, i], body[b, j], head[b, j, 4]
     top, outer = sq[:, 1] + sq[:, 4], sq[:, 3] - arm[:, 3]  # the panels' outer a2 faces, about the centre
-    ok = ((sq[:, 1] < arm[:, 1]) & (arm[:, 1] < top) & (arm[:, 1] + arm[:, 4] > top) & (outer > sq[:, 5])
-          & (arm[:, 3] + step + arm[:, 6] - sq[:, 3] == outer)  # mirrored
+    # no support below the panels (a seat on the floor or on a part as wide as the
+    # panels, a sofa's cushion on its layer, is a template's with panels from its bottom)
+    flush = (sq[:, 1] == arm[:, 1]) & (sq[:, 0] == C.ID_TOP_SQUARE)
+    flush &= ~_on_floor_or_wide(blocks, b, sq[:, 1], 2, sq[:, 3] - outer, sq[:, 3] + outer)
+    ok = ((((sq[:, 1] < arm[:, 1]) & room[b]) | flush) & (arm[:, 1] < top) & (arm[:, 1] + arm[:, 4] > top)
+          & (outer > sq[:, 5]) & (arm[:, 3] + step + arm[:, 6] - sq[:, 3] == outer)  # mirrored
           & (arm[:, 3] + arm[:, 6] >= sq[:, 3] - sq[:, 5]))  # reaching the square's side
-    b, i, j, sq, arm, top, outer = (x[ok] for x in (b, i, j, sq, arm, top, outer))
+    b, i, j, sq, arm, top, outer, flush = (x[ok] for x in (b, i, j, sq, arm, top, outer, flush))
     if not len(b):
         return blocks
     low, seat, raised = sq.clone(), sq.clone(), arm.clone()
@@ -2107,8 +2335,10 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     raised[:, 1], raised[:, 4] = top, arm[:, 1] + arm[:, 4] - top
     cand = blocks[b].clone()
     n = torch.arange(len(b), device=blocks.device)
-    cand[n, i, 0] = low
-    cand[n, (cand[:, :, 0, 0] == C.ID_VACANT).long().argmax(1), 0] = seat  # the first vacant block
+    cand[n, i, 0] = torch.where(flush[:, None], seat, low)
+    split = (~flush).nonzero(as_tuple=True)[0]
+    vacant = (cand[split, :, 0, 0] == C.ID_VACANT).long().argmax(1)  # the first vacant block
+    cand[split, vacant, 0] = seat[split]
     cand[n, j, 1] = raised
     drawn = execute(blocks, size=size) if drawn is None else drawn
     won, pick = _first_same(cand, b, drawn[b], B, size=size)
@@ -2184,13 +2414,17 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                                drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a seat flanked by a pair of boxes of its height and depth as the one
     rectangle they draw: a plain square or rectangle top and a translation loop of two
-    boxes (:data:`_FLANK_IDS`) stepping along a1 or a2 only, each copy spanning the top's
-    a0 extent and its extent across the step, the first copy touching or overlapping the
-    top's low end along the step, the second its high end, the three spanning an even
-    length centred on the top; the top becomes the rectangle of the three and the loop
-    goes, kept when the drawing is the same (a chair's seat written as a square and two
-    side panels or bars: stream-4 shape 2401 of a narrow generator pair; templates put
-    arms above the seat, never beside it).  (B, K, 3, 8) -> same."""
+    boxes (:data:`_FLANK_IDS`) stepping along a1 or a2 only, each copy within the top's
+    extent across the step (a back may hide the rest: stream-25 shape 1169) and in a0
+    spanning its top face and at least its bottom one, the first
+    copy touching or overlapping the top's low end along the step, the second its high
+    end, the three spanning an even length centred on the top; the top becomes the
+    rectangle of the three and the loop goes, or where the copies reach lower, ends at
+    the seat's bottom face -- kept when the drawing is the same (a chair's seat written
+    as a square and two side panels or bars: stream-4 shape 2401 of a narrow generator
+    pair; as a square between side panels standing up to its top face: stream-23 shapes
+    955, 3130 and 4395; templates put arms above the seat, never beside it).
+    (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import row_bounds
 
     if not len(blocks):
@@ -2210,8 +2444,9 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     step = first[b, kp, 2 + axis]
     n = torch.arange(len(b), device=blocks.device)
     across = 3 - axis
-    same = (tb[:, 0] == pb[:, 0]) & (tb[:, 3] == pb[:, 3])
-    same &= (tb[n, across] == pb[n, across]) & (tb[n, 3 + across] == pb[n, 3 + across])
+    same = (pb[:, 0] <= tb[:, 0]) & (tb[:, 3] == pb[:, 3])
+    # across the step within the top's extent: what else stands there may hide the rest
+    same &= (tb[n, across] <= pb[n, across]) & (pb[n, 3 + across] <= tb[n, 3 + across])
     lo0, hi0 = pb[n, axis], pb[n, 3 + axis]  # the first copy; the second is shifted by step
     t_lo, t_hi = tb[n, axis], tb[n, 3 + axis]
     joined = (step > 0) & (lo0 <= t_lo) & (t_lo <= hi0) & (lo0 + step <= t_hi) & (t_hi <= hi0 + step)
@@ -2230,7 +2465,10 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     row[:, 3], row[:, 6] = (lo[:, 2] + hi[:, 2]) // 2, (hi[:, 2] - lo[:, 2]) // 2
     cand = blocks[b].clone()
     cand[n, kt, 0] = row
-    cand = _without(cand, n, kp)
+    below = pb[:, 0] < tb[:, 0]  # copies reaching under the seat keep that part
+    cand[n[below], kp[below], 1, 4] = (tb[below, 0] - pb[below, 0]).to(blocks.dtype)
+    gone = (~below).nonzero(as_tuple=True)[0]
+    cand[gone] = _without(cand, gone, kp[gone])
     if drawn is None:
         from img2prog.executor.symbolic import execute
 
@@ -2238,6 +2476,201 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     won, pick = _first_same(cand, b, drawn[b], B, size=size)
     out = blocks.clone()
     out[won] = cand[pick]
+    return out
+
+
+@torch.no_grad()
+def bars_between_beams_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                              drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a bar with a pair of beams at its two ends as the one bar they draw: a
+    corner-anchored box (drawn alone or in a loop) and a block of chair beams with the
+    same loops and one more, two copies stepping along a1 or a2 only, each
+    copy of the bar's extent in a0 and across the step, the first copy touching or
+    overlapping the bar's low end along the step, the second its high end; the bar
+    spans the three and the beams go, kept when the drawing is the same (an arm's bar
+    between the seat's beams written as a shorter bar and the beams at its ends:
+    stream-22 shape 3547, stream-23 852).  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import row_bounds
+
+    if not len(blocks):
+        return blocks.clone()
+    B = blocks.shape[0]
+    tok = blocks[..., 0]  # (B, K, 3)
+    loop = tok == C.ID_TRANSLATE
+    n_loops = loop.long().sum(2)
+    body = blocks.gather(2, n_loops[..., None, None].expand(-1, -1, 1, C.ROW_WIDTH))[:, :, 0]  # (B, K, 8)
+    boxy = _id_mask(body[..., 0], C.CORNER_CUBOIDS) & (loop.long().cumsum(2)[..., -1] == n_loops)
+    # beams only: templates write a bar between two bars of a frame (a table's stretcher)
+    bar, beams = boxy & (n_loops <= 1), (body[..., 0] == C.ID_CHAIR_BEAM) & (n_loops >= 1)
+    b, kb, km = (bar[:, :, None] & beams[:, None, :] & (n_loops[:, None, :] == n_loops[:, :, None] + 1)).nonzero(
+        as_tuple=True)
+    if not len(b):
+        return blocks.clone()
+    dev = blocks.device
+    # the beams' step x (0 or 1) is the pair; their other step, if any, is the bar's loop
+    x = torch.arange(2, device=dev).repeat(len(b))
+    b, kb, km = b.repeat_interleave(2), kb.repeat_interleave(2), km.repeat_interleave(2)
+    looped = n_loops[b, kb] == 1
+    pair = blocks[b, km, x]
+    same = torch.where(looped, (blocks[b, km, 1 - x] == blocks[b, kb, 0]).all(-1), x == 0)
+    u = pair[:, 2:5]
+    axis = torch.where(u[:, 1] != 0, 1, 2)  # the step's axis
+    n = torch.arange(len(b), device=dev)
+    step = u[n, axis]
+    ok = same & (pair[:, 0] == C.ID_TRANSLATE) & (pair[:, 1] == 2) & (u[:, 0] == 0) & ((u[:, 1:] != 0).sum(1) == 1)
+    ok &= step > 0
+    tb, mb = row_bounds(body[b, kb]), row_bounds(body[b, km])
+    across = 3 - axis
+    ok &= (tb[:, 0] == mb[:, 0]) & (tb[:, 3] == mb[:, 3])
+    ok &= (tb[n, across] == mb[n, across]) & (tb[n, 3 + across] == mb[n, 3 + across])
+    lo, hi, t_lo, t_hi = mb[n, axis], mb[n, 3 + axis], tb[n, axis], tb[n, 3 + axis]
+    ok &= (lo <= t_lo) & (t_lo <= hi) & (lo + step <= t_hi) & (t_hi <= hi + step)
+    ok = ok.nonzero(as_tuple=True)[0]
+    if not len(ok):
+        return blocks.clone()
+    b, kb, km, axis, step = b[ok], kb[ok], km[ok], axis[ok], step[ok]
+    n = torch.arange(len(ok), device=dev)
+    cand = blocks[b].clone()
+    i = n_loops[b, kb]
+    cand[n, kb, i, 1 + axis] = body[b, km, 1 + axis]
+    cand[n, kb, i, 4 + axis] = step + body[b, km, 4 + axis]
+    cand = _without(cand, n, km)
+    owner = b
+    if drawn is None:
+        from img2prog.executor.symbolic import execute
+
+        drawn = execute(blocks, size=size)
+    won, pick = _first_same(cand, owner, drawn[owner], B, size=size)
+    out = blocks.clone()
+    out[won] = cand[pick]
+    return out
+
+
+def _on_floor_or_wide(blocks: torch.Tensor, b: torch.Tensor, bottom: torch.Tensor, axis: int,
+                      lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """(n,) bool: whether a face at a0 ``bottom`` (reference units, (n,)) of program ``b``
+    of ``blocks`` (B, K, 3, 8) is the program's floor, or has a part standing under it
+    (its top face there) that spans ``[lo, hi)`` along ``axis`` (1 or 2): where templates
+    stand a seat with its back or arm panels beside it (a bed's mattress on the floor,
+    a sofa's cushion on its layer), as their own programs."""
+    from img2prog.executor.symbolic import row_bounds
+
+    rows = blocks.view(blocks.shape[0], -1, C.ROW_WIDTH)[b]  # (n, R, 8)
+    part = _id_mask(rows[..., 0], C.VERTICAL_EXTENTS)
+    floor = torch.where(part, rows[..., 1], C.ARG_MAX + 1).amin(1)
+    rb = row_bounds(rows.reshape(-1, C.ROW_WIDTH)).view(*rows.shape[:2], 6) - C.CENTER
+    wide = part & (rb[..., 3] == bottom[:, None]) & (rb[..., axis] <= lo[:, None]) & (rb[..., 3 + axis] >= hi[:, None])
+    return (bottom <= floor) | wide.any(1)
+
+
+@torch.no_grad()
+def seats_under_backs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                      drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a back that starts at a seat's bottom face beside the seat's a1 end as a
+    back standing on the seat, the seat reaching under it: a plain top square or
+    rectangle and a back drawn alone of the same bottom face, taller than the seat,
+    within its a2 extent, touching or overlapping one a1 end of it and reaching past;
+    the seat's a1 extent grows to the back's far face (an even length: the seat is
+    centred) and the back starts on the seat, kept when the drawing is the same (a
+    seat stopping short of a back drawn down beside it: stream-26 shape 2513, stream-25
+    1169).  Templates stand a chair's back on the seat; not a seat on the floor or on
+    a part reaching under the back (:func:`_on_floor_or_wide`).  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import row_bounds
+
+    if not len(blocks):
+        return blocks.clone()
+    B, dev = blocks.shape[0], blocks.device
+    head, alone = blocks[:, :, 0], blocks[:, :, 1, 0] == C.ID_VACANT
+    top = alone & ((head[..., 0] == C.ID_TOP_SQUARE) | (head[..., 0] == C.ID_TOP_RECTANGLE))
+    back = alone & (head[..., 0] == C.ID_BACK)
+    b, kt, kb = (top[:, :, None] & back[:, None, :]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks.clone()
+    seat, bk = head[b, kt], head[b, kb]
+    tb = row_bounds(seat) - C.CENTER
+    s1, hi1 = bk[:, 2], bk[:, 2] + bk[:, 5]
+    ok = (bk[:, 1] == seat[:, 1]) & (bk[:, 4] > seat[:, 4])
+    ok &= (tb[:, 2] <= bk[:, 3]) & (bk[:, 3] + bk[:, 6] <= tb[:, 5])
+    high = (tb[:, 1] < s1) & (s1 <= tb[:, 4]) & (tb[:, 4] < hi1)  # the back at the seat's far a1 end
+    low = (s1 < tb[:, 1]) & (tb[:, 1] <= hi1) & (hi1 < tb[:, 4])
+    lo = torch.where(high, tb[:, 1], s1)
+    hi = torch.where(high, hi1, tb[:, 4])
+    ok &= (high | low) & ((hi - lo) % 2 == 0)
+    ok &= ~_on_floor_or_wide(blocks, b, seat[:, 1], 1, s1, hi1)
+    ok = ok.nonzero(as_tuple=True)[0]
+    if not len(ok):
+        return blocks.clone()
+    b, kt, kb, seat, bk, tb, lo, hi = (x[ok] for x in (b, kt, kb, seat, bk, tb, lo, hi))
+    r2 = tb[:, 5] - seat[:, 3]  # the seat's a2 radius
+    new = seat.clone()
+    new[:, 2], new[:, 5] = (lo + hi) // 2, (hi - lo) // 2
+    square = new[:, 5] == r2
+    new[:, 0] = torch.where(square, C.ID_TOP_SQUARE, C.ID_TOP_RECTANGLE)
+    new[:, 6] = torch.where(square, 0, r2)
+    raised = bk.clone()
+    raised[:, 1], raised[:, 4] = bk[:, 1] + seat[:, 4], bk[:, 4] - seat[:, 4]
+    cand = blocks[b].clone()
+    n = torch.arange(len(b), device=dev)
+    cand[n, kt, 0], cand[n, kb, 0] = new, raised
+    if drawn is None:
+        from img2prog.executor.symbolic import execute
+
+        drawn = execute(blocks, size=size)
+    won, pick = _first_same(cand, b, drawn[b], B, size=size)
+    out = blocks.clone()
+    out[won] = cand[pick]
+    return out
+
+
+@torch.no_grad()
+def order_column_roles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                       drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Give the parts of a seat column their roles top down: where tops, supports and
+    bases drawn alone (:data:`_COLUMN_KINDS`) stand in another order than top over
+    support over base, the same roles go to them in that order, each as the ID of its
+    shape (a disc stays a disc), kept when the drawing is the same (a base square
+    written as the seat and the seat as a support over it: stream-25 shape 232; a
+    support and the base under it with their IDs swapped: stream-26 4603).  Templates
+    stack the column so.  (B, K, 3, 8) -> same."""
+    if not len(blocks):
+        return blocks.clone()
+    B, dev = blocks.shape[0], blocks.device
+    head = blocks[:, :, 0]
+    col = (blocks[:, :, 1, 0] == C.ID_VACANT) & _id_mask(head[..., 0], _COLUMN_IDS)
+    role_of = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=dev)
+    kind_of = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=dev)
+    for kind, ids in _COLUMN_KINDS.items():
+        for role, i in enumerate(ids):
+            if i:
+                role_of[i], kind_of[i] = role, kind
+    ids = head[..., 0].clamp(0, C.VOCAB_SIZE - 1)
+    role, bottom = role_of[ids], head[..., 1]
+    # a pair out of order: the one of the higher role (nearer the top) standing lower
+    bad = (col[:, :, None] & col[:, None, :] & (role[:, :, None] < role[:, None, :])
+           & (bottom[:, :, None] < bottom[:, None, :])).flatten(1).any(1)
+    table = torch.tensor([list(ids_) for ids_ in _COLUMN_KINDS.values()], device=dev)  # (kind, role) -> ID
+    cands, owner = [], []
+    for b in bad.nonzero(as_tuple=True)[0].tolist():
+        k = col[b].nonzero(as_tuple=True)[0]
+        if not bool(((head[b, k, 2] == head[b, k[0], 2]) & (head[b, k, 3] == head[b, k[0], 3])).all()):
+            continue  # one axis only
+        by_height = k[torch.argsort(bottom[b, k], descending=True, stable=True)]
+        new = table[kind_of[ids[b, by_height]], torch.sort(role[b, k]).values]
+        if bool((new == 0).any()):
+            continue  # a rectangle can only be a top
+        cand = blocks[b].clone()
+        cand[by_height, 0, 0] = new
+        cands.append(cand)
+        owner.append(b)
+    if not cands:
+        return blocks.clone()
+    from img2prog.executor.symbolic import execute
+
+    drawn = execute(blocks, size=size) if drawn is None else drawn
+    own = torch.tensor(owner, device=dev)
+    won, pick = _first_same(torch.stack(cands), own, drawn[own], B, size=size)
+    out = blocks.clone()
+    out[won] = torch.stack(cands)[pick]
     return out
 
 
@@ -2507,10 +2940,12 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
     :func:`retract_hidden_pair_ends`, :func:`shrink_hidden_centred`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`, :func:`merge_looped_boxes`,
+    :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`,
+    :func:`tops_between_flanks_as_one`, :func:`bars_between_beams_as_one`, :func:`seats_under_backs`,
+    :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
-    :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
+    :func:`order_column_roles`, :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
     :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
     :func:`start_rotations_first`, and with ``order``,
@@ -2543,6 +2978,8 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_side_by_side_parts(b, size=size, drawn=d)
         b = backs_between_posts_as_one(b, size=size, drawn=d)
         b = tops_between_flanks_as_one(b, size=size, drawn=d)
+        b = bars_between_beams_as_one(b, size=size, drawn=d)
+        b = seats_under_backs(b, size=size, drawn=d)
         b = merge_looped_boxes(b, size=size, drawn=d)
         b = merge_touching_copies(b, size=size, drawn=d)
         b = nest_shifted_copies(b, size=size, drawn=d)
@@ -2550,6 +2987,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = stand_legs_on_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)
+        b = order_column_roles(b, size=size, drawn=d)
         b = thin_supports_as_bases(b, size=size, drawn=d)
         b = seats_under_backs_as_tops(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)

@@ -790,12 +790,13 @@ def from_spec(spec: tuple):
 
 
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
-    """The refits of :meth:`ProgramGenerator.infer` (tilted backs, segments, loops, bars on
-    beams), each
+    """The refits of :meth:`ProgramGenerator.infer` (seat columns, tilted backs, missed
+    stars, stars, segments, loops, bars on beams), each
     program they move polished again; only the shapes ``rows`` when given.
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
-    from img2prog.executor.refine import (polish_programs, refit_backs, refit_bars_on_beams, refit_lines,
-                                          refit_loops, refit_spokes, unwrap_single_loops)
+    from img2prog.executor.refine import (add_missed_stars, polish_programs, refit_backs, refit_bars_on_beams,
+                                          refit_columns, refit_lines, refit_loops, refit_spokes,
+                                          unwrap_single_loops)
 
     blocks = blocks.clone()
     if rows is not None:
@@ -803,7 +804,8 @@ def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: tor
             blocks[rows] = _refit(target[rows], blocks[rows], polish=polish)
         return blocks
     plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
-    fit = refit_lines(target, refit_spokes(target, refit_backs(target, plain)))
+    fit = refit_backs(target, refit_columns(target, plain))
+    fit = refit_lines(target, refit_spokes(target, add_missed_stars(target, fit)))
     fit = refit_bars_on_beams(target, refit_loops(target, fit))
     moved = (fit != plain).flatten(1).any(1).nonzero(as_tuple=True)[0]
     if len(moved):

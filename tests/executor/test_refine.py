@@ -1053,6 +1053,38 @@ def test_a_support_written_through_the_seat_is_split_at_the_arm_panels():
         assert torch.equal(seats_beside_arm_panels(keep), keep)
 
 
+FLUSH_ARMS = """
+Draw(Top, {seat}, P=(-5, 0, 0), G=(3, 6{r2}))
+Draw(Support, Cylinder, P=(-11, 0, 0), G=(6, 6))
+For(2, Translation, u=(0, 0, 12))
+  Draw(Sideboard, Cuboid, P=({h}, {a1}, -8), G=({t}, {r1}, 4))
+EndFor
+Draw(Back, Cuboid, P=(-2, 3, -8), G=(14, 3, 16, 1))
+"""
+
+
+def test_arm_panels_from_the_seat_bottom_make_the_square_a_seat_rectangle():
+    # stream-24 chair 930 as the budget pair read it: arm panels standing on the seat,
+    # written from the seat's bottom up beside a square seat; no support to split off
+    label = _text(FLUSH_ARMS.format(seat="Rectangle", r2=", 8", h=-2, a1=-1, t=7, r1=5))
+    read = _text(FLUSH_ARMS.format(seat="Square", r2="", h=-5, a1=0, t=10, r1=6))
+    assert torch.equal(execute(read), execute(label))
+    got = seats_beside_arm_panels(read)
+    assert torch.equal(got[0, 0, 0], label[0, 0, 0]) and torch.equal(execute(got), execute(label))
+    assert int((got[0, :, 0, 0] != C.ID_VACANT).sum()) == int((read[0, :, 0, 0] != C.ID_VACANT).sum())
+    assert torch.equal(settle_programs(read), settle_programs(label))
+    # a support cuboid whose bottom the panels share is no seat, and a thick seat on the
+    # floor with panels from the floor up beside it is how templates write a club chair:
+    # both stay
+    support = _text(FLUSH_ARMS.format(seat="Square", r2="", h=-5, a1=0, t=10, r1=6)
+                    .replace("Draw(Top, Square", "Draw(Support, Cuboid"))
+    club = _text("Draw(Top, Square, P=(-12, 0, 0), G=(11, 5))\nFor(2, Translation, u=(0, 0, 10))\n"
+                 "  Draw(Sideboard, Cuboid, P=(-12, 0, -7), G=(17, 5, 4))\nEndFor\n"
+                 "Draw(Back, Cuboid, P=(-1, 3, -7), G=(13, 2, 14, 1))")
+    for keep in (support, club):
+        assert torch.equal(seats_beside_arm_panels(keep), keep)
+
+
 SEAT_UNDER_BACK = """
 Draw({seat}, P=(-10, 0, 0), G=(9, {r}))
 Draw(Base, Circle, P=(-11, 0, 0), G=(1, 10))
@@ -1347,6 +1379,126 @@ def test_tops_between_flanks_as_one_rectangle():
     assert torch.equal(tops_between_flanks_as_one(over)[:, 0, 0], label[:, 0, 0])
 
 
+BEAMED_ARMS = """
+Draw(Top, Circle, P=(-1, 0, 0), G=(1, 11))
+Draw(Support, Cylinder, P=(-10, 0, 0), G=(9, 3))
+Draw(Base, Square, P=(-11, 0, 0), G=(1, 7))
+{arms}
+Draw(Back, Cuboid, P=(0, 6, -8), G=(12, 2, 16, 2))
+"""
+
+
+@pytest.mark.parametrize("loops", [True, False])
+def test_bars_between_beams_as_one_bar(loops):
+    # stream-22 chair 3547 as the budget pair read it: each arm's bar a shorter bar
+    # between two chair beams at its ends (and a lone arm of it, alike)
+    from img2prog.executor.refine import bars_between_beams_as_one
+
+    def arms(bar, beams):
+        if loops:
+            return (f"For(2, Translation, u=(0, 0, 13))\n  {bar}\nEndFor\n" + (
+                f"For(2, Translation, u=(0, 11, 0))\n  For(2, Translation, u=(0, 0, 13))\n    {beams}\n"
+                "  EndFor\nEndFor" if beams else ""))
+        return f"{bar}\n" + (f"For(2, Translation, u=(0, 11, 0))\n  {beams}\nEndFor" if beams else "")
+
+    beam = "Draw(ChairBeam, Cuboid, P=(1, -7, -7), G=(2, 2, 1))"
+    label = _text(BEAMED_ARMS.format(arms=arms("Draw(HorizontalBar, Cuboid, P=(1, -7, -7), G=(2, 13, 1))", "")))
+    read = _text(BEAMED_ARMS.format(arms=arms("Draw(HorizontalBar, Cuboid, P=(1, -5, -7), G=(2, 9, 1))", beam)))
+    assert torch.equal(execute(read), execute(label))
+    assert torch.equal(bars_between_beams_as_one(read), label)
+    assert torch.equal(settle_programs(read), settle_programs(label))
+    # beams a voxel off the bar's ends (a gap), or of another height, stay
+    gap = _text(BEAMED_ARMS.format(arms=arms("Draw(HorizontalBar, Cuboid, P=(1, -4, -7), G=(2, 7, 1))", beam)))
+    tall = _text(BEAMED_ARMS.format(arms=arms("Draw(HorizontalBar, Cuboid, P=(1, -5, -7), G=(2, 9, 1))",
+                                              beam.replace("G=(2, 2, 1)", "G=(3, 2, 1)"))))
+    for keep in (gap, tall, label):
+        assert torch.equal(bars_between_beams_as_one(keep), keep)
+
+
+# held-out shapes of the budget pair read as other programs drawing the same voxels:
+# (the rule, the label, the reading)
+SAME_DRAWING = {
+    "column roles, a base read as the seat (stream-25 chair 232)": (
+        "order_column_roles",
+        "Draw(Top, Circle, P=(-9, -1, 0), G=(9, 7))\nDraw(Base, Square, P=(-11, -1, 0), G=(2, 7))\n{arms}",
+        "Draw(Top, Square, P=(-11, -1, 0), G=(2, 7))\nDraw(Support, Cylinder, P=(-9, -1, 0), G=(9, 7))\n{arms}"),
+    "column roles, support and base swapped (stream-26 chair 4603)": (
+        "order_column_roles",
+        "Draw(Top, Square, P=(-10, 0, 0), G=(5, 7))\nDraw(Support, Cuboid, P=(-11, 0, 0), G=(1, 6))\n"
+        "Draw(Base, Circle, P=(-13, 0, 0), G=(2, 7))\n{arms}",
+        "Draw(Top, Square, P=(-10, 0, 0), G=(5, 7))\nDraw(Support, Cylinder, P=(-13, 0, 0), G=(2, 7))\n"
+        "Draw(Base, Square, P=(-11, 0, 0), G=(1, 6))\n{arms}"),
+    "a seat short of the back drawn down beside it (stream-26 chair 2513)": (
+        "seats_under_backs",
+        "Draw(Top, Rectangle, P=(-1, 2, 0), G=(1, 5, 7))\nDraw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))\n"
+        "Draw(Back, Cuboid, P=(0, 5, -7), G=(13, 2, 14, 1))",
+        "Draw(Top, Rectangle, P=(-1, 1, 0), G=(1, 4, 7))\nDraw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))\n"
+        "Draw(Back, Cuboid, P=(-1, 5, -7), G=(14, 2, 14, 1))"),
+    "four legs as a diagonal pair and two beams (stream-25 chair 2410)": (
+        "grid_diagonal_copies",
+        "Draw(Top, Square, P=(0, 0, 0), G=(2, 6))\nFor(2, Translation, u=(0, 11, 0))\n"
+        "  For(2, Translation, u=(0, 0, 11))\n    Draw(Leg, Cuboid, P=(-11, -6, -6), G=(11, 1, 1))\n  EndFor\nEndFor",
+        "Draw(Top, Square, P=(0, 0, 0), G=(2, 6))\nFor(2, Translation, u=(0, 11, 11))\n"
+        "  Draw(Leg, Cuboid, P=(-11, -6, -6), G=(11, 1, 1))\nEndFor\n"
+        "Draw(ChairBeam, Cuboid, P=(-11, -6, 5), G=(11, 1, 1))\nDraw(ChairBeam, Cuboid, P=(-11, 5, -6), G=(11, 1, 1))"),
+    "a seat's ends as bars the back cuts short (stream-25 chair 1169)": (
+        "tops_between_flanks_as_one",
+        "Draw(Top, Rectangle, P=(-1, 0, 0), G=(1, 7, 9))\n{legs}\nDraw(Back, Cuboid, P=(0, 6, -9), G=(13, 1, 18, 0))",
+        "Draw(Top, Square, P=(-1, 0, 0), G=(1, 7))\n{legs}\nFor(2, Translation, u=(0, 0, 16))\n"
+        "  Draw(HorizontalBar, Cuboid, P=(-1, -7, -9), G=(1, 13, 2))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(-1, 6, -9), G=(14, 1, 18, 0))"),
+}
+_SAME_PARTS = dict(
+    arms="For(2, Translation, u=(0, 0, 10))\n  Draw(Sideboard, Cuboid, P=(-2, -1, -7), G=(10, 7, 4))\nEndFor\n"
+         "Draw(Back, Cuboid, P=(0, 4, -7), G=(12, 2, 14, 2))",
+    legs="For(2, Translation, u=(0, 11, 0))\n  For(2, Translation, u=(0, 0, 17))\n"
+         "    Draw(Leg, Cuboid, P=(-12, -6, -9), G=(11, 1, 1))\n  EndFor\nEndFor")
+
+
+@pytest.mark.parametrize("case", sorted(SAME_DRAWING))
+def test_settling_writes_readings_of_the_same_drawing_as_the_label(case):
+    import img2prog.executor.refine as R
+
+    rule, label, read = SAME_DRAWING[case]
+    label, read = (_text(x.format(**_SAME_PARTS)) for x in (label, read))
+    assert torch.equal(execute(read), execute(label)) and not torch.equal(settle_programs(label), read)
+    step = getattr(R, rule)
+    assert not torch.equal(step(read), read)  # the rule moves the reading
+    assert torch.equal(execute(step(read)), execute(label))
+    assert torch.equal(settle_programs(read), settle_programs(label))
+    settled = settle_programs(label)
+    assert torch.equal(step(settled), settled)  # and leaves the label as settled
+
+
+SIDEBOARD_SEAT = """
+Draw(Top, {seat}, P=(-3, -2, 0), G=(2, 8{r2}))
+For(2, Translation, u=(0, 0, 15))
+  Draw(Sideboard, Cuboid, P=(-11, -2, -9), G=({t}, 8, 3))
+EndFor
+For(2, Translation, u=(0, 0, 11))
+  Draw(HorizontalBar, Cuboid, P=(4, -10, -6), G=(1, 16, 1))
+EndFor
+Draw(Back, Cuboid, P=(2, 5, -6), G=(9, 2, 12, 4))
+Draw(BackSupport, Cuboid, P=(-1, 6, -2), G=(3, 1, 4))
+"""
+
+
+def test_side_panels_up_to_the_seat_top_end_under_the_seat_rectangle():
+    # stream-23 chair 955 as the budget pair read it: the seat a square between two
+    # side panels standing up to its top face; the label's panels end under the seat
+    from img2prog.executor.refine import tops_between_flanks_as_one
+
+    label = _text(SIDEBOARD_SEAT.format(seat="Rectangle", r2=", 9", t=8))
+    read = _text(SIDEBOARD_SEAT.format(seat="Square", r2="", t=10))
+    assert torch.equal(execute(read), execute(label))
+    assert torch.equal(tops_between_flanks_as_one(read), label)
+    assert torch.equal(settle_programs(read), settle_programs(label))
+    assert torch.equal(tops_between_flanks_as_one(label), label)
+    # panels past the seat's top face are arms beside it: they stay
+    above = _text(SIDEBOARD_SEAT.format(seat="Square", r2="", t=11))
+    assert torch.equal(tops_between_flanks_as_one(above), above)
+
+
 STAR_CHAIR = """
 Draw(Top, Rectangle, P=(-4, -1, 0), G=(2, 6, 8))
 Draw(Support, Cylinder, P=(-11, -1, 0), G=(7, 2))
@@ -1381,3 +1533,91 @@ def test_refit_spokes_writes_a_star_as_one_loop(read):
     far = torch.zeros_like(target)
     far[0, :4, :4, :4] = True
     assert torch.equal(refit_spokes(far, wrong), wrong)
+
+
+COLUMN_CHAIR = """
+{column}
+For(2, Translation, u=(0, 0, 11))
+  Draw(Sideboard, Cuboid, P=(-13, 0, -7), G=(15, 7, 3))
+EndFor
+Draw(Back, Cuboid, P=(-5, 3, -7), G=(18, 4, 14, 1))
+"""
+
+
+@pytest.mark.parametrize("read", [
+    # held-out chair 2048 (stream 24000003) as the budget pair read it: the support and
+    # the base one cylinder, the seat a side panel between the arm panels
+    "Draw(Support, Cylinder, P=(-13, 0, 0), G=(3, 7))\nDraw(Sideboard, Cuboid, P=(-10, 0, -4), G=(5, 7, 8))",
+    # seat, support and base one part (chair 279 of stream 22000003, alike)
+    "Draw(Top, Square, P=(-13, 0, 0), G=(8, 7))"])
+def test_refit_columns_splits_merged_seat_support_and_base(read):
+    from img2prog.executor.refine import refit_columns
+
+    label = settle_programs(_text(COLUMN_CHAIR.format(
+        column="Draw(Top, Square, P=(-10, 0, 0), G=(5, 7))\nDraw(Support, Cylinder, P=(-11, 0, 0), G=(1, 6))\n"
+               "Draw(Base, Circle, P=(-13, 0, 0), G=(2, 7))")))
+    wrong = _text(COLUMN_CHAIR.format(column=read))
+    target = execute(label)
+    assert 0.98 < float(iou_batch(target, execute(wrong))[0]) < 1
+    assert torch.equal(settle_programs(refit_columns(target, wrong)), label)
+    # at 16^3 too: two reference units a layer
+    small = execute(label, size=16)
+    assert float(iou_batch(small, execute(refit_columns(small, wrong), size=16))[0]) >= float(
+        iou_batch(small, execute(wrong, size=16))[0])
+    # a column drawn right, and a shape drawn worse than the refit's least IoU, are left alone
+    assert torch.equal(refit_columns(target, label), label)
+    far = torch.zeros_like(target)
+    far[0, :4, :4, :4] = True
+    assert torch.equal(refit_columns(far, wrong), wrong)
+
+
+MISSED_STAR_CHAIR = """
+Draw(Top, Square, P=(-5, 1, 0), G=(2, 11))
+Draw(Support, Cuboid, P=(-10, 1, 0), G=(5, 2))
+{star}
+For(2, Translation, u=(0, 0, 21))
+  Draw(HorizontalBar, Cuboid, P=(0, -11, -11), G=(2, 21, 1))
+EndFor
+Draw(Back, Cuboid, P=(-3, 10, -11), G=(15, 2, 22, 0))
+"""
+
+
+def test_add_missed_stars_draws_a_star_of_thin_spokes_under_the_support():
+    # held-out chair 1563 (stream 23000003) as the budget pair read it: no star, its
+    # three spokes two groups of missing voxels no box fits
+    from img2prog.executor.refine import add_missed_stars, refit_lines
+
+    star = "For(3, Rotation, k=1)\n  Draw(Leg, Line, P=(-10, 1, 0), G=(-11, -4, 5, 1))\nEndFor"
+    label = settle_programs(_text(MISSED_STAR_CHAIR.format(star=star)))
+    read = _text(MISSED_STAR_CHAIR.format(star=""))
+    target = execute(label)
+    assert 0.95 < float(iou_batch(target, execute(read))[0]) < 1
+    got = refit_lines(target, add_missed_stars(target, read))
+    assert torch.equal(settle_programs(got), label)
+    # a program drawing its shape, one with a star already, or with no support or base, stays
+    assert torch.equal(add_missed_stars(target, label), label)
+    other = settle_programs(_text(MISSED_STAR_CHAIR.format(star=star.replace("-4, 5", "-3, 5"))))
+    assert torch.equal(add_missed_stars(target, other), other)
+    bare = _text(MISSED_STAR_CHAIR.format(star="").replace("Draw(Support, Cuboid", "Draw(Top, Square"))
+    assert torch.equal(add_missed_stars(target, bare), bare)
+
+
+def test_refit_spokes_turns_a_star_written_from_its_second_spoke():
+    # held-out chair 3683 (stream 24000003) as the budget pair read it, alike: the six
+    # spokes drawn from the second, whose rounded copies are not the label's
+    from img2prog.executor.refine import refit_spokes, spoke_turns
+
+    label = settle_programs(_text(STAR_CHAIR.format(spokes=SIX_SPOKES)))
+    second = SIX_SPOKES.replace("G=(-12, -1, 7, 1)", "G=(-12, -7, 4, 1)")
+    wrong = settle_programs(_text(STAR_CHAIR.format(spokes=second)))
+    target = execute(label)
+    assert 0.9 < float(iou_batch(target, execute(wrong))[0]) < 1
+    assert torch.equal(settle_programs(refit_spokes(target, wrong)), label)
+    # the turns: copies 1 to 5 of the spoke, the second of the label's among them
+    cand, own = spoke_turns(label)
+    assert len(cand) == 5 and bool((own == 0).all())
+    assert any(torch.equal(settle_programs(c[None]), wrong) for c in cand)
+    # a loop of three turns twice; programs without a rotation loop give none
+    three = _text(STAR_CHAIR.format(spokes=SIX_SPOKES.replace("For(6", "For(3")))
+    assert len(spoke_turns(three)[0]) == 2
+    assert len(spoke_turns(_text(STAR_CHAIR.format(spokes="")))[0]) == 0
