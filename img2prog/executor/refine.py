@@ -919,7 +919,7 @@ def add_missed_stars(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import count_true
 
-    N, K = target.shape[-1], blocks.shape[1]
+    N = target.shape[-1]
     unit, half = C.GRID_SIZE // N, C.GRID_SIZE // 2
     target = target.bool()
     blocks = blocks.clone()
