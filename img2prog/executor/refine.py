@@ -63,6 +63,21 @@ def _first_same(cand: torch.Tensor, owner: torch.Tensor, drawn: torch.Tensor, gr
     return won, first[won]
 
 
+def _keep_first_same(blocks: torch.Tensor, cand: torch.Tensor, owner: torch.Tensor, drawn, *,
+                     size: int) -> torch.Tensor:
+    """``blocks`` (B, K, 3, 8) with each program that has a candidate (of ``cand``
+    (M, K, 3, 8), of programs ``owner`` (M,)) drawing what it draws (``drawn``, or
+    executed when None) rewritten as the first such: a settling step's last act."""
+    if drawn is None:
+        from img2prog.executor.symbolic import execute
+
+        drawn = execute(blocks, size=size)
+    won, pick = _first_same(cand, owner, drawn[owner], len(blocks), size=size)
+    out = blocks.clone()
+    out[won] = cand[pick]
+    return out
+
+
 def _until_none_same(blocks: torch.Tensor, propose, *, size: int, drawn, rounds: int) -> torch.Tensor:
     """Settling's loop: ``propose(sub)`` gives candidates ``(cand (M, K, 3, 8), owner (M,))``
     for the programs ``sub`` (or None); each program takes its first candidate that draws
@@ -1892,8 +1907,6 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     Returns:
         (B, K, 3, 8) int64.
     """
-    from img2prog.executor.symbolic import execute
-
     B, K = blocks.shape[:2]
     dev = blocks.device
     blocks = blocks.clone()
@@ -1927,10 +1940,7 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     cand, own = torch.cat(cands), torch.cat(own)
     if not len(cand):
         return blocks
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    won, pick = _first_same(cand, own, drawn[own], B, size=size)
-    blocks[won] = cand[pick]
-    return blocks
+    return _keep_first_same(blocks, cand, own, drawn, size=size)
 
 
 @torch.no_grad()
@@ -1944,8 +1954,6 @@ def stand_legs_on_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     loop); kept when the drawing is the same.  Templates stand their legs on the bars
     (a table's legs on a bottom frame), so no label changes by it.
     (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
     B, K = blocks.shape[:2]
     dev = blocks.device
     blocks = blocks.clone()
@@ -1975,10 +1983,7 @@ def stand_legs_on_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         return blocks
     cand, own = torch.cat(cands), torch.cat(owner)
     cand[..., 1:] = cand[..., 1:].clamp(C.ARG_MIN, C.ARG_MAX)
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    won, pick = _first_same(cand, own, drawn[own], B, size=size)
-    blocks[won] = cand[pick]
-    return blocks
+    return _keep_first_same(blocks, cand, own, drawn, size=size)
 
 
 @torch.no_grad()
@@ -2307,9 +2312,6 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     on no part as wide as they are, leave no support: the square is the seat (stream-24
     shape 930).  Else needs a vacant block.
     (B, K, 3, 8) -> same."""
-    from img2prog.executor.symbolic import execute
-
-    B = blocks.shape[0]
     blocks = blocks.clone()
     head, body = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8) each
     square = _id_mask(head[..., 0], {C.ID_TOP_SQUARE, C.ID_SUPPORT_CUBOID})
@@ -2340,10 +2342,7 @@ def seats_beside_arm_panels(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     vacant = (cand[split, :, 0, 0] == C.ID_VACANT).long().argmax(1)  # the first vacant block
     cand[split, vacant, 0] = seat[split]
     cand[n, j, 1] = raised
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    blocks[won] = cand[pick]
-    return blocks
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
 
 
 @torch.no_grad()
@@ -2375,7 +2374,6 @@ def backs_between_posts_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     stream-12 shape 2004, stream-14 2596).  (B, K, 3, 8) -> same."""
     if not len(blocks):
         return blocks.clone()
-    B = blocks.shape[0]
     first, second = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
     posts = ((first[..., 0] == C.ID_TRANSLATE) & (first[..., 1] == 2) & (first[..., 2] == 0) & (first[..., 3] == 0)
              & (first[..., 4] > 0) & (second[..., 0] == C.ID_LEG_CUBOID) & (blocks[:, :, 2, 0] == C.ID_VACANT))
@@ -2395,14 +2393,7 @@ def backs_between_posts_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     row[:, 6] = first[b, kp, 4] + second[b, kp, 6]
     cand[n, kb, 0] = row
     cand = _without(cand, n, kp)
-    if drawn is None:
-        from img2prog.executor.symbolic import execute
-
-        drawn = execute(blocks, size=size)
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    out = blocks.clone()
-    out[won] = cand[pick]
-    return out
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
 
 
 _FLANK_IDS = frozenset(C.CORNER_CUBOIDS | {C.ID_SIDEBOARD})
@@ -2469,14 +2460,7 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     cand[n[below], kp[below], 1, 4] = (tb[below, 0] - pb[below, 0]).to(blocks.dtype)
     gone = (~below).nonzero(as_tuple=True)[0]
     cand[gone] = _without(cand, gone, kp[gone])
-    if drawn is None:
-        from img2prog.executor.symbolic import execute
-
-        drawn = execute(blocks, size=size)
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    out = blocks.clone()
-    out[won] = cand[pick]
-    return out
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
 
 
 @torch.no_grad()
@@ -2494,7 +2478,6 @@ def bars_between_beams_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
     if not len(blocks):
         return blocks.clone()
-    B = blocks.shape[0]
     tok = blocks[..., 0]  # (B, K, 3)
     loop = tok == C.ID_TRANSLATE
     n_loops = loop.long().sum(2)
@@ -2536,14 +2519,7 @@ def bars_between_beams_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     cand[n, kb, i, 4 + axis] = step + body[b, km, 4 + axis]
     cand = _without(cand, n, km)
     owner = b
-    if drawn is None:
-        from img2prog.executor.symbolic import execute
-
-        drawn = execute(blocks, size=size)
-    won, pick = _first_same(cand, owner, drawn[owner], B, size=size)
-    out = blocks.clone()
-    out[won] = cand[pick]
-    return out
+    return _keep_first_same(blocks, cand, owner, drawn, size=size)
 
 
 def _on_floor_or_wide(blocks: torch.Tensor, b: torch.Tensor, bottom: torch.Tensor, axis: int,
@@ -2579,7 +2555,7 @@ def seats_under_backs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
     if not len(blocks):
         return blocks.clone()
-    B, dev = blocks.shape[0], blocks.device
+    dev = blocks.device
     head, alone = blocks[:, :, 0], blocks[:, :, 1, 0] == C.ID_VACANT
     top = alone & ((head[..., 0] == C.ID_TOP_SQUARE) | (head[..., 0] == C.ID_TOP_RECTANGLE))
     back = alone & (head[..., 0] == C.ID_BACK)
@@ -2612,14 +2588,7 @@ def seats_under_backs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     cand = blocks[b].clone()
     n = torch.arange(len(b), device=dev)
     cand[n, kt, 0], cand[n, kb, 0] = new, raised
-    if drawn is None:
-        from img2prog.executor.symbolic import execute
-
-        drawn = execute(blocks, size=size)
-    won, pick = _first_same(cand, b, drawn[b], B, size=size)
-    out = blocks.clone()
-    out[won] = cand[pick]
-    return out
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
 
 
 @torch.no_grad()
@@ -2634,7 +2603,7 @@ def order_column_roles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     stack the column so.  (B, K, 3, 8) -> same."""
     if not len(blocks):
         return blocks.clone()
-    B, dev = blocks.shape[0], blocks.device
+    dev = blocks.device
     head = blocks[:, :, 0]
     col = (blocks[:, :, 1, 0] == C.ID_VACANT) & _id_mask(head[..., 0], _COLUMN_IDS)
     role_of = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=dev)
@@ -2664,14 +2633,7 @@ def order_column_roles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
         owner.append(b)
     if not cands:
         return blocks.clone()
-    from img2prog.executor.symbolic import execute
-
-    drawn = execute(blocks, size=size) if drawn is None else drawn
-    own = torch.tensor(owner, device=dev)
-    won, pick = _first_same(torch.stack(cands), own, drawn[own], B, size=size)
-    out = blocks.clone()
-    out[won] = torch.stack(cands)[pick]
-    return out
+    return _keep_first_same(blocks, torch.stack(cands), torch.tensor(owner, device=dev), drawn, size=size)
 
 
 @torch.no_grad()
