@@ -123,12 +123,13 @@ POOL_MIN_BATCHES: int = 4
 on: starting the workers costs about 1.5 s, two batches of 64 template shapes' work
 (:func:`img2prog.inference.pool_size`)."""
 MISSED_MAX_VOXELS: int = 64
-MISSED_MIN_IOU: float = 0.95
+MISSED_MIN_IOU: float = 0.9
 """Inference adds a block for parts the program misses (:func:`img2prog.executor.refine.missed_parts`,
 as each of ``MISSED_PART_IDS``) in shapes drawn at least ``MISSED_MIN_IOU`` well,
 nothing drawn outside them, at most ``MISSED_MAX_VOXELS`` voxels missing: small parts
 (a pair of one-voxel chair beams) that the network leaves out and no retry brings back
-(0.95: an arm's four beams of 3 x 2 x 1 voxels, missed, leave a small chair at 0.976)."""
+(0.95 before: a small table's pair of bars under its top, missed, leaves it at 0.94;
+0.98 before that: an arm's four beams of 3 x 2 x 1 voxels leave a small chair at 0.976)."""
 MISSED_ROUNDS: int = 2
 """At most this many parts the missed-part step adds to one program, one per round."""
 VOCAB_SIZE: int = 22
@@ -205,6 +206,11 @@ THICK_BAR: int = 3
 """A horizontal bar this many voxels thick is written as a sideboard where one draws the
 same: the templates draw bars 1-2 voxels thick and sideboards 3 or more (an arm panel a
 network writes as a bar)."""
+LONG_BEAM: int = 3
+"""A chair beam this many voxels long along a1 or a2 is written as the horizontal bar of
+the same box (the same drawing): of 12,000 labels of six categories, every chair beam
+is 1-2 voxels long that way, every bar 2 or more (a bar along a seat's back edge a
+network writes as a beam)."""
 BASE_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_BASE_CIRCLE, ID_SUPPORT_CUBOID: ID_BASE_SQUARE}
 """Each support and the base of the same arguments (the same drawing)."""
 TOP_OF_SUPPORT = {ID_SUPPORT_CYLINDER: ID_TOP_CIRCLE, ID_SUPPORT_CUBOID: ID_TOP_SQUARE}

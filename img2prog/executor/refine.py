@@ -2262,6 +2262,17 @@ def grid_diagonal_copies(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def long_beams_as_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                       drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a chair beam :data:`C.LONG_BEAM` or more voxels long along a1 or a2 as the
+    horizontal bar of the same box (templates draw beams 1-2 long: stream-27 shape 998).
+    (B, K, 3, 8) -> same."""
+    rows = blocks.view(blocks.shape[0], -1, C.ROW_WIDTH)
+    long = torch.maximum(rows[..., 5], rows[..., 6]) >= C.LONG_BEAM
+    return _rewrite_kept(blocks, {C.ID_CHAIR_BEAM: C.ID_HORIZONTAL_BAR}, None, size=size, drawn=drawn, where=long)
+
+
+@torch.no_grad()
 def thick_bars_as_sideboards(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                              drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a horizontal bar :data:`C.THICK_BAR` or more voxels thick as the sideboard of
@@ -2468,12 +2479,12 @@ def bars_between_beams_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                               drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a bar with a pair of beams at its two ends as the one bar they draw: a
     corner-anchored box (drawn alone or in a loop) and a block of chair beams with the
-    same loops and one more, two copies stepping along a1 or a2 only, each
-    copy of the bar's extent in a0 and across the step, the first copy touching or
-    overlapping the bar's low end along the step, the second its high end; the bar
-    spans the three and the beams go, kept when the drawing is the same (an arm's bar
-    between the seat's beams written as a shorter bar and the beams at its ends:
-    stream-22 shape 3547, stream-23 852).  (B, K, 3, 8) -> same."""
+    same loops and one more, two copies stepping along a1 or a2 only, each copy of
+    the bar's extent in a0 and across the step, each touching or overlapping the bar
+    along the step and one reaching past it; the bar spans the three and the beams
+    go, kept when the drawing is the same (an arm's bar between the seat's beams
+    written as a shorter bar and the beams at its ends: stream-22 shape 3547,
+    stream-23 852; with one beam inside it: stream-27 2536).  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import row_bounds
 
     if not len(blocks):
@@ -2507,16 +2518,18 @@ def bars_between_beams_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     ok &= (tb[:, 0] == mb[:, 0]) & (tb[:, 3] == mb[:, 3])
     ok &= (tb[n, across] == mb[n, across]) & (tb[n, 3 + across] == mb[n, 3 + across])
     lo, hi, t_lo, t_hi = mb[n, axis], mb[n, 3 + axis], tb[n, axis], tb[n, 3 + axis]
-    ok &= (lo <= t_lo) & (t_lo <= hi) & (lo + step <= t_hi) & (t_hi <= hi + step)
+    # each copy touching or overlapping the bar, one of them reaching past it
+    ok &= (lo <= t_hi) & (hi >= t_lo) & (lo + step <= t_hi) & (hi + step >= t_lo) & ((lo < t_lo) | (hi + step > t_hi))
     ok = ok.nonzero(as_tuple=True)[0]
     if not len(ok):
         return blocks.clone()
     b, kb, km, axis, step = b[ok], kb[ok], km[ok], axis[ok], step[ok]
+    new_lo, new_hi = torch.minimum(lo[ok], t_lo[ok]), torch.maximum(hi[ok] + step, t_hi[ok])
     n = torch.arange(len(ok), device=dev)
     cand = blocks[b].clone()
     i = n_loops[b, kb]
-    cand[n, kb, i, 1 + axis] = body[b, km, 1 + axis]
-    cand[n, kb, i, 4 + axis] = step + body[b, km, 4 + axis]
+    cand[n, kb, i, 1 + axis] = body[b, kb, 1 + axis] + new_lo - t_lo[ok]  # the start face moves as the bounds do
+    cand[n, kb, i, 4 + axis] = new_hi - new_lo
     cand = _without(cand, n, km)
     owner = b
     return _keep_first_same(blocks, cand, owner, drawn, size=size)
@@ -2908,7 +2921,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`order_column_roles`, :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
-    :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
+    :func:`long_beams_as_bars`, :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
     :func:`unwrap_single_loops`, :func:`order_nested_steps`, :func:`stack_ids_upward`,
     :func:`start_rotations_first`, and with ``order``,
     :func:`sort_blocks` (before each pass too: where a step keeps the earlier of two
@@ -2952,6 +2965,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = order_column_roles(b, size=size, drawn=d)
         b = thin_supports_as_bases(b, size=size, drawn=d)
         b = seats_under_backs_as_tops(b, size=size, drawn=d)
+        b = long_beams_as_bars(b, size=size, drawn=d)
         b = thick_bars_as_sideboards(b, size=size, drawn=d)
         b = trim_hidden_copies(b, size=size, drawn=d)
         b = start_rotations_first(stack_ids_upward(order_nested_steps(unwrap_single_loops(b))), size=size)

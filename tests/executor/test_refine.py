@@ -1337,6 +1337,32 @@ Draw(BackSupport, Cuboid, P=(-5, 0, -1), G=(3, 2, 2))""")
     assert torch.equal(execute(G._add_missed(target, read, polish=C.POLISH_ROUNDS)), target)
 
 
+SMALL_TABLE = """
+Draw(Top, Rectangle, P=(3, 0, 0), G=(1, 4, 10))
+For(2, Translation, u=(0, 5, 0))
+  For(2, Translation, u=(0, 0, 16))
+    Draw(Leg, Cuboid, P=(-4, -3, -9), G=(6, 1, 2))
+  EndFor
+EndFor
+For(2, Translation, u=(0, 5, 0))
+  Draw(HorizontalBar, Cuboid, P=(2, -3, -9), G=(1, 1, 18))
+EndFor
+"""
+
+
+def test_missed_parts_of_a_small_table_drawn_below_095():
+    # held-out table 4105 of stream 27000003 as the budget pair read it: the pair of bars
+    # under the top left out, which leaves a shape this small at IoU 0.94
+    import img2prog.models.generator as G
+
+    read = _text(SMALL_TABLE)
+    label = _text(SMALL_TABLE + "For(2, Translation, u=(0, 0, 16))\n"
+                                "  Draw(HorizontalBar, Cuboid, P=(2, -2, -9), G=(1, 4, 2))\nEndFor")
+    target = execute(label)
+    assert C.MISSED_MIN_IOU <= float(iou_batch(target, execute(read))[0]) < 0.95
+    assert torch.equal(settle_programs(G._add_missed(target, read, polish=C.POLISH_ROUNDS)), settle_programs(label))
+
+
 FLANKED_SEAT = """
 {seat}
 For(2, Translation, u=(0, 13, 0))
@@ -1441,6 +1467,17 @@ SAME_DRAWING = {
         "Draw(Top, Square, P=(0, 0, 0), G=(2, 6))\nFor(2, Translation, u=(0, 11, 11))\n"
         "  Draw(Leg, Cuboid, P=(-11, -6, -6), G=(11, 1, 1))\nEndFor\n"
         "Draw(ChairBeam, Cuboid, P=(-11, -6, 5), G=(11, 1, 1))\nDraw(ChairBeam, Cuboid, P=(-11, 5, -6), G=(11, 1, 1))"),
+    "a bar along the seat's back edge read as a beam (stream-27 chair 998)": (
+        "long_beams_as_bars",
+        "Draw(Top, Square, P=(-2, 1, 0), G=(2, 11))\nDraw(HorizontalBar, Cuboid, P=(-11, 11, -11), G=(2, 1, 22))",
+        "Draw(Top, Square, P=(-2, 1, 0), G=(2, 11))\nDraw(ChairBeam, Cuboid, P=(-11, 11, -11), G=(2, 1, 22))"),
+    "an arm's bar with one beam inside it and one past its end (stream-27 chair 2536)": (
+        "bars_between_beams_as_one",
+        "Draw(Top, Circle, P=(-5, 0, 0), G=(3, 7))\nFor(2, Translation, u=(0, 0, 6))\n"
+        "  Draw(HorizontalBar, Cuboid, P=(-1, -5, -4), G=(2, 9, 2))\nEndFor",
+        "Draw(Top, Circle, P=(-5, 0, 0), G=(3, 7))\nFor(2, Translation, u=(0, 0, 6))\n"
+        "  Draw(HorizontalBar, Cuboid, P=(-1, -5, -4), G=(2, 8, 2))\nEndFor\nFor(2, Translation, u=(0, 6, 0))\n"
+        "  For(2, Translation, u=(0, 0, 6))\n    Draw(ChairBeam, Cuboid, P=(-1, -3, -4), G=(2, 1, 2))\n  EndFor\nEndFor"),
     "a seat's ends as bars the back cuts short (stream-25 chair 1169)": (
         "tops_between_flanks_as_one",
         "Draw(Top, Rectangle, P=(-1, 0, 0), G=(1, 7, 9))\n{legs}\nDraw(Back, Cuboid, P=(0, 6, -9), G=(13, 1, 18, 0))",
