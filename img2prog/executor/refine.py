@@ -862,6 +862,23 @@ def spoke_merges(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return cand[ok], b.repeat_interleave(n)[ok]
 
 
+def _keep_best(target: torch.Tensor, blocks: torch.Tensor, cand: torch.Tensor, owner: torch.Tensor,
+               cur: torch.Tensor) -> torch.Tensor:
+    """A refit's last act: ``blocks`` (B, K, 3, 8), each shape taking the first of its
+    candidates (``cand`` (M, K, 3, 8) of shapes ``owner`` (M,)) of best IoU with its
+    ``target`` (B, N, N, N) bool where that beats its IoU so far, ``cur`` (B,)."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    occ, t = execute(cand, size=target.shape[-1]), target[owner]
+    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
+    best = first_best(score, owner, cur)
+    won = (best < len(cand)).nonzero(as_tuple=True)[0]
+    out = blocks.clone()
+    out[won] = cand[best[won]]
+    return out
+
+
 def spoke_turns(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """A star written from another of its spokes: for every rotation loop of a segment
     in programs (B, K, 3, 8), the program with the segment's second end point turned
@@ -898,10 +915,6 @@ def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     six spokes written as loops of two and three, or from its second spoke: no edit of
     one loop's count or spoke reaches it).
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
-    from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
-
-    N = target.shape[-1]
     blocks = blocks.clone()
     cur, _ = _near_misses(target, blocks, C.LINE_REFIT_MIN_IOU)
     live = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU)).nonzero(as_tuple=True)[0]
@@ -911,13 +924,7 @@ def refit_spokes(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     cand, own = torch.cat([cand, turned]), torch.cat([own, by])
     if not len(cand):
         return blocks
-    occ = execute(cand, size=N)
-    t = target[live[own]]
-    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
-    first = first_best(score, own, cur[live])
-    won = (first < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[live[won]] = cand[first[won]]
-    return blocks
+    return _keep_best(target, blocks, cand, live[own], cur)
 
 
 @torch.no_grad()
@@ -932,7 +939,6 @@ def add_missed_stars(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
     connected groups of missing voxels, which :func:`missed_parts` boxes do not draw.)
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
 
     N = target.shape[-1]
     unit, half = C.GRID_SIZE // N, C.GRID_SIZE // 2
@@ -971,13 +977,7 @@ def add_missed_stars(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
                 owner += [b] * len(copies)
     if not cands:
         return blocks
-    cand, own = torch.cat(cands), torch.tensor(owner, device=blocks.device)
-    occ, t = execute(cand, size=N), target[own]
-    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
-    best = first_best(score, own, cur)
-    won = (best < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[best[won]]
-    return blocks
+    return _keep_best(target, blocks, torch.cat(cands), torch.tensor(owner, device=blocks.device), cur)
 
 
 _COLUMN_KINDS = {  # a centred cross-section's kind -> (top, support, base) ID; 0: no such part
@@ -1058,7 +1058,6 @@ def refit_columns(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     found is kept where it raises the IoU.
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
     from img2prog.executor.symbolic import execute, row_bounds
-    from img2prog.metrics.shape import count_true
 
     N, K = target.shape[-1], blocks.shape[1]
     unit, half = C.GRID_SIZE // N, C.GRID_SIZE // 2
@@ -1095,13 +1094,7 @@ def refit_columns(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         owner.append(b)
     if not cands:
         return blocks
-    cand, own = torch.stack(cands), torch.tensor(owner, device=blocks.device)
-    occ, t = execute(cand, size=N), target[own]
-    score = count_true(occ & t) / count_true(occ | t).clamp(min=1)
-    best = first_best(score, own, cur)
-    won = (best < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[best[won]]
-    return blocks
+    return _keep_best(target, blocks, torch.stack(cands), torch.tensor(owner, device=blocks.device), cur)
 
 
 @torch.no_grad()
