@@ -163,8 +163,7 @@ def test_box_swaps_keep_the_box():
 
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
 @pytest.mark.parametrize("index,seed", [(432, 4_000_003), (2024, 2_000_003), (3019, 2_000_003),
-                                        (4392, 5_000_003), (3161, 7_000_003), (7, 6_000_003),
-                                        (1688, 11_000_003)])
+                                        (4392, 5_000_003), (3161, 7_000_003), (1688, 11_000_003)])
 def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed):
     # held-out shape 432 of the fourth stream: a table's lockers, drawn exactly as side
     # boards of the same boxes, which no template writes; 2024 of the second: a back
@@ -172,10 +171,10 @@ def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed
     # 3019: a tilted back written as three (a block dropped, the back refitted); 4392 of
     # the fifth: a 2 x 2 grid of chair beams written as a loop of beams and a loop of bars
     # (plausible only once settled into one nested loop); 3161 of the seventh: a table's
-    # layer written as bars between its legs, and 7 of the sixth: a chair's arm panels
-    # written as beams (no rewrite reaches either; a decoding with the network's second
-    # or third choice of a block's first token does); 1688 of the eleventh: a part grown
-    # into voxels another draws (the growing stage)
+    # layer written as bars between its legs (no rewrite reaches it; a decoding with the
+    # network's second or third choice of a block's first token does; 7 of the sixth, a
+    # chair's arm panels written as beams, was here until settling wrote long beams as
+    # bars); 1688 of the eleventh: a part grown into voxels another draws (the growing stage)
     import torch
 
     from img2prog.executor import execute
