@@ -945,7 +945,7 @@ def add_missed_stars(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
     target = target.bool()
     blocks = blocks.clone()
     tok = blocks[:, :, 0, 0]
-    column = (tok == C.ID_SUPPORT_CYLINDER) | (tok == C.ID_SUPPORT_CUBOID) | _id_mask(tok, C.BASE_OF_SUPPORT.values())
+    column = _id_mask(tok, {*C.BASE_OF_SUPPORT, *C.BASE_OF_SUPPORT.values()})  # supports and bases
     cur, _ = _near_misses(target, blocks, C.LINE_REFIT_MIN_IOU)
     ok = ((cur < 1) & (cur >= C.LINE_REFIT_MIN_IOU) & (tok == C.ID_VACANT).any(1) & column.any(1)
           & ~(tok == C.ID_ROTATE).any(1))
@@ -986,6 +986,13 @@ _COLUMN_KINDS = {  # a centred cross-section's kind -> (top, support, base) ID; 
     2: (C.ID_TOP_RECTANGLE, 0, 0),
 }
 _COLUMN_IDS = frozenset(i for ids in _COLUMN_KINDS.values() for i in ids if i)
+_COLUMN_TABLE = torch.tensor(list(_COLUMN_KINDS.values()))  # (kind, role) -> ID
+_COLUMN_ROLE = torch.zeros(C.VOCAB_SIZE, dtype=torch.long)  # ID -> its role, and its kind
+_COLUMN_KIND = torch.zeros(C.VOCAB_SIZE, dtype=torch.long)
+for _kind, _ids in _COLUMN_KINDS.items():
+    for _role, _i in enumerate(_ids):
+        if _i:
+            _COLUMN_ROLE[_i], _COLUMN_KIND[_i] = _role, _kind
 
 
 @functools.lru_cache(maxsize=64)
@@ -2612,18 +2619,12 @@ def order_column_roles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     dev = blocks.device
     head = blocks[:, :, 0]
     col = (blocks[:, :, 1, 0] == C.ID_VACANT) & _id_mask(head[..., 0], _COLUMN_IDS)
-    role_of = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=dev)
-    kind_of = torch.zeros(C.VOCAB_SIZE, dtype=torch.long, device=dev)
-    for kind, ids in _COLUMN_KINDS.items():
-        for role, i in enumerate(ids):
-            if i:
-                role_of[i], kind_of[i] = role, kind
+    role_of, kind_of, table = (t.to(dev) for t in (_COLUMN_ROLE, _COLUMN_KIND, _COLUMN_TABLE))
     ids = head[..., 0].clamp(0, C.VOCAB_SIZE - 1)
     role, bottom = role_of[ids], head[..., 1]
     # a pair out of order: the one of the higher role (nearer the top) standing lower
     bad = (col[:, :, None] & col[:, None, :] & (role[:, :, None] < role[:, None, :])
            & (bottom[:, :, None] < bottom[:, None, :])).flatten(1).any(1)
-    table = torch.tensor([list(ids_) for ids_ in _COLUMN_KINDS.values()], device=dev)  # (kind, role) -> ID
     cands, owner = [], []
     for b in bad.nonzero(as_tuple=True)[0].tolist():
         k = col[b].nonzero(as_tuple=True)[0]
