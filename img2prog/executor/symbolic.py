@@ -1,4 +1,4 @@
-"""The symbolic executor: programs -> voxel occupancy, batched and vectorised in torch.
+"""The symbolic executor: programs -> voxel occupancy, batched and vectorised.
 
 Semantics are the published encoding's (see the README and ``shape2prog-format.md``):
 every argument is an offset from voxel 16 on the reference 32^3 grid, a0 is up,
@@ -13,7 +13,9 @@ interval; discs: an a2 interval per a1 row) or ``mask(a0, a1) x interval(a2)`` (
 per-layer shifted tilted back), and the grid is built bit-packed along a2: each
 (a0, a1) holds its a2 row as N bits, so a part costs one AND and one OR over N^3 / 8
 bytes, and the bits become bools once, through a byte -> 8 bools table.  Segments
-are drawn on a small window around each one and scattered in.
+are drawn on a small window around each one (in torch, and kept) and their bits set.
+The grids are built on the host in numpy and moved to the device packed: a search
+executes many small batches, where numpy's per-call cost wins.
 """
 from __future__ import annotations
 
@@ -37,16 +39,21 @@ _BOX_LIKE = sorted(C.CORNER_CUBOIDS | C.CENTRED_RECTANGLES | C.CENTRED_SQUARES
 
 
 # ------------------------------------------------------------------ lookup tables
+# Drawing runs on the host, in numpy, whatever the device the grids go to: a search
+# executes hundreds of small batches a second, and a numpy call costs a fraction of a
+# torch one (measured: the executor's 881 calls of `bench infer` 37% cheaper than the
+# same algorithm in torch); the grids move to the device once, at the end.
 # Block kind by its three step IDs, each clamped to [-1, 22] and shifted by 1 (so 0 and
 # 23 stand for every out-of-range ID); taken from block_kinds, so the rules live there.
 _IDS = np.arange(-1, C.VOCAB_SIZE + 1)
-_KIND = np.asarray(block_kinds(np.stack(np.meshgrid(_IDS, _IDS, _IDS, indexing="ij"), -1))).reshape(-1)
+_KIND = np.asarray(block_kinds(np.stack(np.meshgrid(_IDS, _IDS, _IDS, indexing="ij"), -1)),
+                   dtype=np.int64).reshape(-1)
 
 # cos and sin of copy q of a rotated segment, by period clamp(n, 3, 6), computed as the
 # program path does (math.radians of q * 360 / period) so blocks and programs round alike
-_TURN = [[(math.cos(a), math.sin(a)) for a in (math.radians(q * 360.0 / max(period, 3))
-                                               for q in range(C.MAX_FOR_TIMES + 1))]
-         for period in range(7)]
+_TURN = np.asarray([[(math.cos(a), math.sin(a)) for a in (math.radians(q * 360.0 / max(period, 3))
+                                                          for q in range(C.MAX_FOR_TIMES + 1))]
+                    for period in range(7)], dtype=np.float64).reshape(-1, 2)
 
 
 def _bound_coefficients() -> np.ndarray:
@@ -73,43 +80,42 @@ def _bound_coefficients() -> np.ndarray:
     return coef
 
 
+_COEF = _bound_coefficients().reshape(-1, 3, 6)
+_HP = np.array([1, 2, 3, 1, 2, 3])  # the columns h, p1, p2, h, p1, p2 of a row
+
 # Rows by how they are drawn: outer-product terms (boxes, arms, sideboards, discs),
 # tilted backs, free segments; anything else (ID 0) draws nothing.
 _TERM, _BACK, _SEG, _NONE = 0, 1, 2, 3
-_CLASS = [_NONE] * (C.ID_BACK_SUPPORT + 1)
-for _i in _BOX_LIKE:
-    _CLASS[_i] = _TERM
-for _i in C.DISCS:
-    _CLASS[_i] = _TERM
+_CLASS = np.full(C.ID_BACK_SUPPORT + 1, _NONE, dtype=np.int64)
+_CLASS[_BOX_LIKE] = _TERM
+_CLASS[sorted(C.DISCS)] = _TERM
 _CLASS[C.ID_BACK], _CLASS[C.ID_LINE] = _BACK, _SEG
-_DISC = [i in C.DISCS for i in range(C.ID_BACK_SUPPORT + 1)]
-_TABLES: dict = {}  # device -> the tables above as tensors
-_GRIDS: dict = {}  # (device, N) -> per-grid constants
+_DISC = np.zeros(C.ID_BACK_SUPPORT + 1, dtype=bool)
+_DISC[sorted(C.DISCS)] = True
+_ON_DEVICE: dict = {}  # device -> the tables torch code reads there
+_GRIDS: dict = {}  # N -> per-grid constants
 
 
-def _tables(device: torch.device) -> dict:
-    """The lookup tables above as tensors on ``device`` (built once per device)."""
-    t = _TABLES.get(device)
+def _device_tables(device: torch.device) -> dict:
+    """The tables torch code uses on ``device`` (built once per device): ``kind``
+    (:data:`_KIND`), ``turn`` (:data:`_TURN`) and ``unpack``, byte v -> 8 bytes (as one
+    int64), the k-th bit k of v."""
+    t = _ON_DEVICE.get(device)
     if t is None:
         v = torch.arange(256, device=device)
         bits = ((v[:, None] >> torch.arange(8, device=device)) & 1).to(torch.uint8)
-        t = {"kind": torch.from_numpy(_KIND).to(device),
-             "turn": torch.tensor(_TURN, dtype=torch.float64, device=device).view(-1, 2),
-             "coef": torch.from_numpy(_bound_coefficients()).view(-1, 18).to(device),
-             "hp": torch.tensor([1, 2, 3, 1, 2, 3], device=device),  # columns h, p1, p2, h, p1, p2
-             "lohi01": torch.tensor([0, 1, 3, 4], device=device),  # lo0, lo1, hi0, hi1 of a bound row
-             "class": torch.tensor(_CLASS, device=device), "disc": torch.tensor(_DISC, device=device),
-             "unpack": bits.view(torch.int64).view(256)}  # byte v -> 8 bytes, the k-th is bit k of v
-        _TABLES[device] = t
+        t = {"kind": torch.from_numpy(_KIND).to(device), "turn": torch.from_numpy(_TURN).to(device),
+             "unpack": bits.view(torch.int64).view(256)}
+        _ON_DEVICE[device] = t
     return t
 
 
-def _word_dtype(nbytes: int) -> torch.dtype:
+def _word_dtype(nbytes: int) -> np.dtype:
     """The widest integer type whose size divides a packed a2 row of ``nbytes`` bytes."""
-    for size, dt in ((8, torch.int64), (4, torch.int32), (2, torch.int16)):
+    for size, dt in ((8, np.int64), (4, np.int32), (2, np.int16)):
         if nbytes % size == 0:
-            return dt
-    return torch.uint8
+            return np.dtype(dt)
+    return np.dtype(np.uint8)
 
 
 def _pack(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -136,19 +142,28 @@ _GATHER_BITS = 0x0102040810204080
 """Multiplier moving byte k's low bit of a little-endian int64 to bit 56 + k."""
 
 
-def _grid(device: torch.device, N: int) -> dict:
-    """Per-(device, N) constants: voxel centres ``x`` in reference units, the packed word
-    type, and suffix tables over voxel index k in [0, N]: ``from[k]`` is a word of all
-    ones at the voxels >= k (and 0 below), ``bits[k]`` the packed a2 row of the voxels
-    >= k; so voxels [lo, hi) are ``table[lo] ^ table[hi]`` for lo <= hi."""
-    g = _GRIDS.get((device, N))
+def _pack_np(mask: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """:func:`_pack` in numpy: (..., N) bool -> (..., words) of ``dtype``."""
+    return np.ascontiguousarray(np.packbits(mask, axis=-1, bitorder="little")).view(dtype)
+
+
+def _grid(N: int) -> dict:
+    """Per-N constants: voxel centres ``x`` in reference units, the packed word type,
+    and suffix tables over voxel index k in [0, N]: ``from[k]`` is a word of all ones
+    at the voxels >= k (and 0 below), ``bits[k]`` the packed a2 row of the voxels >= k;
+    so voxels [lo, hi) are ``table[lo] ^ table[hi]`` for lo <= hi."""
+    g = _GRIDS.get(N)
     if g is None:
         word = _word_dtype(-(-N // 8))
-        x = (torch.arange(N, device=device, dtype=torch.float64) + 0.5) * (C.GRID_SIZE / N)  # reference units
-        suffix = torch.arange(N, device=device)[None, :] >= torch.arange(N + 1, device=device)[:, None]
-        g = {"x": x, "word": word, "from": suffix.to(word).neg_(), "bits": _pack(suffix, word)}
-        _GRIDS[device, N] = g
+        x = (np.arange(N, dtype=np.float64) + 0.5) * (C.GRID_SIZE / N)  # reference units
+        suffix = np.arange(N)[None, :] >= np.arange(N + 1)[:, None]
+        g = {"x": x, "word": word, "from": -suffix.astype(word), "bits": _pack_np(suffix, word)}
+        _GRIDS[N] = g
     return g
+
+
+def _clip(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    return np.minimum(np.maximum(a, lo), hi)  # (np.clip costs several times more on small arrays)
 
 
 # ------------------------------------------------------------------ unrolling
@@ -200,83 +215,85 @@ def unroll(program: Program) -> np.ndarray:
 def turn(period: torch.Tensor, copy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """cos and sin (float64) of copy ``copy`` of a rotated segment whose loop has period
     ``clamp(n, 3, 6)`` = ``period`` (int tensors), exactly as the executor turns it."""
-    cs = _tables(period.device)["turn"].index_select(0, period.long() * (C.MAX_FOR_TIMES + 1) + copy.long())
+    cs = _device_tables(period.device)["turn"].index_select(0, period.long() * (C.MAX_FOR_TIMES + 1) + copy.long())
     return cs[:, 0], cs[:, 1]
 
 
 def block_kind_codes(ids: torch.Tensor) -> torch.Tensor:
     """(M, 3) int step IDs -> (M,) int64 block kind: 0 vacant or invalid, 1 ``[P, 0, 0]``,
     2 ``[T, P, 0]``, 3 ``[T, T, P]``, 4 ``[R, P, 0]`` (the rules of
-    :func:`img2prog.dsl.encoding.block_kinds`, as one table lookup)."""
+    :func:`img2prog.dsl.encoding.block_kinds`, as one table lookup; the neural
+    executor's unrolling, on its device)."""
     V = C.VOCAB_SIZE + 2
     ids = ids.long().clamp(-1, C.VOCAB_SIZE) + 1
-    return _tables(ids.device)["kind"].index_select(0, (ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2])
+    return _device_tables(ids.device)["kind"].index_select(0, (ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2])
 
 
-def _unroll_flat(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Vectorised unrolling of block programs into one flat list of primitive rows.
-
-    Args:
-        blocks: (B, K, 3, 8) block form (float values are rounded).
-
-    Returns:
-        (R, 8) int64 rows and (R,) their shape index, shape-major (then block, then
-        copy order); invalid blocks draw nothing.
-    """
+def _host_blocks(blocks: torch.Tensor) -> np.ndarray:
+    """(B, K, 3, 8) blocks (float values are rounded) -> int64 numpy on the host,
+    checked (a view of the tensor where it is one already)."""
     if blocks.dim() != 4 or tuple(blocks.shape[2:]) != (C.NUM_STEPS, C.ROW_WIDTH):
         raise ShapeError(f"blocks: expected shape (B, K, {C.NUM_STEPS}, {C.ROW_WIDTH}), got {tuple(blocks.shape)}")
     if blocks.is_floating_point():
         if not torch.isfinite(blocks).all():
             raise ShapeError("blocks: expected finite values, got NaN or inf")
         blocks = blocks.round()
+    return blocks.detach().long().cpu().numpy()
+
+
+def _unroll_flat(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised unrolling of block programs into one flat list of primitive rows.
+
+    Args:
+        blocks: (B, K, 3, 8) int64 block form (:func:`_host_blocks`; not written to).
+
+    Returns:
+        (R, 8) int64 rows and (R,) their shape index, shape-major (then block, then
+        copy order); invalid blocks draw nothing.
+    """
     B, K = blocks.shape[:2]
-    blocks = blocks.long().reshape(B * K, C.NUM_STEPS * C.ROW_WIDTH)
-    dev = blocks.device
-    kind = block_kind_codes(blocks[:, ::C.ROW_WIDTH])
-    n1 = blocks[:, 1].clamp(0, C.MAX_FOR_TIMES)
-    inner = torch.where(kind == 3, blocks[:, C.ROW_WIDTH + 1].clamp(0, C.MAX_FOR_TIMES), 1)
-    count = torch.where(kind >= 2, n1, 1) * inner * (kind != 0)
+    blocks = blocks.reshape(B * K, C.NUM_STEPS * C.ROW_WIDTH)
+    ids = _clip(blocks[:, ::C.ROW_WIDTH], -1, C.VOCAB_SIZE) + 1
+    V = C.VOCAB_SIZE + 2
+    kind = _KIND[(ids[:, 0] * V + ids[:, 1]) * V + ids[:, 2]]  # 0 none, 1 [P], 2 [T, P], 3 [T, T, P], 4 [R, P]
+    n1 = _clip(blocks[:, 1], 0, C.MAX_FOR_TIMES)
+    inner = np.where(kind == 3, _clip(blocks[:, C.ROW_WIDTH + 1], 0, C.MAX_FOR_TIMES), 1)
+    count = np.where(kind >= 2, n1, 1) * inner * (kind != 0)
     blk, q = _ragged(count)  # the block of each copy (only real rows are built), its index there
-    R = len(blk)
-    kind, inner, n1 = kind.index_select(0, blk), inner.index_select(0, blk), n1.index_select(0, blk)
-    blocks = blocks.index_select(0, blk)  # (R, 24)
-    step = (kind >= 2).long() + (kind == 3).long()  # the primitive sits at step 0, 1 or 2
-    rows = blocks.view(-1, C.ROW_WIDTH).index_select(0, torch.arange(R, device=dev) * C.NUM_STEPS + step)
+    kind, inner, n1 = kind[blk], inner[blk], n1[blk]
+    blocks = blocks[blk]  # (R, 24)
+    step = (kind >= 2).astype(np.int64) + (kind == 3)  # the primitive sits at step 0, 1 or 2
+    rows = blocks.reshape(-1, C.ROW_WIDTH)[np.arange(len(blk)) * C.NUM_STEPS + step]
     # translations: copy (i, j) adds i * u + j * v, u and v the offsets of steps 0 and 1
     # (j is 0 unless [T, T, P]); rotations move no P
-    i, j = torch.where(kind == 4, 0, q // inner), q % inner
-    u, v = blocks[:, 2:5], blocks[:, C.ROW_WIDTH + 2:C.ROW_WIDTH + 5]
-    rows[:, 1:4] += i[:, None] * u + j[:, None] * v
+    i, j = np.where(kind == 4, 0, q // inner), q % inner
+    rows[:, 1:4] += i[:, None] * blocks[:, 2:5] + j[:, None] * blocks[:, C.ROW_WIDTH + 2:C.ROW_WIDTH + 5]
     rot = kind == 4
-    rows[:, 6] += torch.where(rot & (rows[:, 0] == C.ID_BASE_LINE), q * blocks[:, 2], 0)  # arm direction
-    seg = (rot & (rows[:, 0] == C.ID_LINE)).nonzero(as_tuple=True)[0]
-    if seg.numel():
-        period = n1.index_select(0, seg).clamp(3, 6)
-        cos, sin = turn(period, q.index_select(0, seg))
-        r = rows.index_select(0, seg)
-        dy = (r[:, 5] - r[:, 2]).double()
-        dz = (r[:, 6] - r[:, 3]).double()
-        r[:, 5] = r[:, 2] + torch.round(dy * cos - dz * sin).long()
-        r[:, 6] = r[:, 3] + torch.round(dy * sin + dz * cos).long()
-        rows.index_copy_(0, seg, r)
-    return rows, torch.div(blk, K, rounding_mode="floor")
+    arm = np.flatnonzero(rot & (rows[:, 0] == C.ID_BASE_LINE))
+    rows[arm, 6] += q[arm] * blocks[arm, 2]  # an arm's direction
+    seg = np.flatnonzero(rot & (rows[:, 0] == C.ID_LINE))
+    if seg.size:
+        cs = _TURN[_clip(n1[seg], 3, 6) * (C.MAX_FOR_TIMES + 1) + q[seg]]
+        r = rows[seg]
+        dy = (r[:, 5] - r[:, 2]).astype(np.float64)
+        dz = (r[:, 6] - r[:, 3]).astype(np.float64)
+        r[:, 5] = r[:, 2] + np.rint(dy * cs[:, 0] - dz * cs[:, 1]).astype(np.int64)
+        r[:, 6] = r[:, 3] + np.rint(dy * cs[:, 1] + dz * cs[:, 0]).astype(np.int64)
+        rows[seg] = r
+    return rows, blk // K
 
 
-def _ragged(count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(n,) counts -> (sum,) owner ``repeat_interleave(arange(n), count)`` and (sum,) each
-    entry's index within its owner.  By searchsorted: repeat_interleave's CPU kernel
-    goes multi-threaded at any size (a thread wake-up per call: milliseconds when the
-    cores are busy)."""
-    end = count.cumsum(0)
-    total = int(end[-1]) if end.numel() else 0
-    owner = torch.searchsorted(end, torch.arange(total, device=count.device), right=True)
-    return owner, torch.arange(total, device=count.device) - (end - count).index_select(0, owner)
+def _ragged(count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) counts -> (sum,) owner ``repeat(arange(n), count)`` and (sum,) each entry's
+    index within its owner."""
+    owner = np.repeat(np.arange(len(count)), count)
+    return owner, np.arange(len(owner)) - (np.cumsum(count) - count)[owner]
 
 
-def _starts(shape: torch.Tensor, B: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _starts(shape: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
     """Rows per shape (B,) and each row's rank within its shape, for shape-major rows."""
-    n = torch.bincount(shape, minlength=B)
-    return n, torch.arange(shape.numel(), device=shape.device) - (n.cumsum(0) - n).index_select(0, shape)
+    n = np.bincount(shape, minlength=B)
+    return n, np.arange(len(shape)) - (np.cumsum(n) - n)[shape]
 
 
 def unroll_blocks(blocks: torch.Tensor) -> torch.Tensor:
@@ -286,23 +303,24 @@ def unroll_blocks(blocks: torch.Tensor) -> torch.Tensor:
         blocks: (B, K, 3, 8) block form (float values are rounded).
 
     Returns:
-        (B, P, 8) int64 primitive rows, padded with ID 0; invalid blocks draw nothing.
+        (B, P, 8) int64 primitive rows, padded with ID 0, on ``blocks.device``; invalid
+        blocks draw nothing.
     """
-    rows, shape = _unroll_flat(blocks)
+    rows, shape = _unroll_flat(_host_blocks(blocks))
     B = blocks.shape[0]
     n, rank = _starts(shape, B)
-    out = rows.new_zeros(B, max(int(n.max()) if B else 0, 1), C.ROW_WIDTH)
+    out = np.zeros((B, max(int(n.max()) if B else 0, 1), C.ROW_WIDTH), dtype=np.int64)
     out[shape, rank] = rows
-    return out
+    return torch.from_numpy(out).to(blocks.device)
 
 
 # ------------------------------------------------------------------ drawing
-def _bounds(rows: torch.Tensor, tab: dict) -> torch.Tensor:
+def _bounds(rows: np.ndarray) -> np.ndarray:
     """[lo0, lo1, lo2, hi0, hi1, hi2] bounds, in reference units, of box-like rows (R, 8): (R, 6)."""
     sid = rows[:, 0]
-    e = torch.where(sid == C.ID_BASE_LINE, 19 + torch.remainder(rows[:, 6], 4), sid)  # arms: by direction
-    c = tab["coef"].index_select(0, e).view(-1, 3, 6)
-    b = rows.index_select(1, tab["hp"])
+    e = np.where(sid == C.ID_BASE_LINE, 19 + np.remainder(rows[:, 6], 4), sid)  # arms: by direction
+    c = _COEF[e]
+    b = rows[:, _HP]
     b[:, 3] += rows[:, 4]
     return b + rows[:, 5, None] * c[:, 0] + rows[:, 6, None] * c[:, 1] + c[:, 2]
 
@@ -311,84 +329,73 @@ def row_bounds(rows: torch.Tensor) -> torch.Tensor:
     """(R, 8) rows -> (R, 6) int64 ``[lo0, lo1, lo2, hi0, hi1, hi2]`` in reference units:
     the box of a box-like row, a disc's enclosing square, an untilted back's box.  Only
     meaningful for those rows (a tilted back's a1 shifts per layer; segments are not boxes)."""
-    return _bounds(rows, _tables(rows.device))
+    return torch.from_numpy(_bounds(rows.detach().long().cpu().numpy())).to(rows.device)
 
 
-def _voxel_bounds(bounds: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+def _voxel_bounds(bounds: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Reference-unit bounds (..., 2k) as [lo..., hi...] -> voxel index bounds in [0, N]:
     voxel i is in [lo, hi) exactly when lo <= x[i] < hi; hi is raised to lo when below."""
-    i = torch.searchsorted(x, bounds.double().contiguous())  # number of centres below each bound
+    i = np.searchsorted(x, bounds.astype(np.float64))  # number of centres below each bound
     k = i.shape[-1] // 2
-    i[..., k:] = torch.maximum(i[..., k:], i[..., :k])
+    i[..., k:] = np.maximum(i[..., k:], i[..., :k])
     return i
 
 
-def _interval(lo: torch.Tensor, hi: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """(...,) bounds and (N,) centres -> (..., N) bool: lo <= x < hi."""
-    return (x >= lo.unsqueeze(-1)) & (x < hi.unsqueeze(-1))
-
-
-def _back_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """(L, 8) tilted backs -> (L, N, N) bool (a0, a1) masks; a1 shifts per layer."""
-    h, s1, t, r1, g = rows[:, [1, 2, 4, 5, 7]].double().unbind(1)
+def _back_words(rows: np.ndarray, g: dict) -> np.ndarray:
+    """(L, 8) tilted backs -> (L, N, N, words) their packed drawings: per a0 layer, the
+    a1 interval shifted by that layer's share of the tilt, by a2 interval."""
+    x = g["x"]
+    h, s1, t, r1, tilt = (rows[:, c].astype(np.float64) for c in (1, 2, 4, 5, 7))
     lo0 = C.CENTER + h
-    layer = torch.floor(x - lo0[:, None])  # k of each voxel layer
-    shift = torch.round(g[:, None] * layer / t.clamp(min=1)[:, None])  # t <= 0 draws nothing anyway
-    start = C.CENTER + s1[:, None] + shift  # (L, N) per a0 layer
-    start = torch.where(_interval(lo0, lo0 + t, x), start, math.inf)  # layers outside the back: empty
-    return (x >= start[..., None]) & (x < (start + r1[:, None])[..., None])  # (L, N0, N1)
+    layer = np.floor(x - lo0[:, None])  # k of each voxel layer
+    start = C.CENTER + s1[:, None] + np.round(tilt[:, None] * layer / np.maximum(t, 1)[:, None])  # (L, N)
+    i1 = _voxel_bounds(np.stack([start, start + r1[:, None]], -1), x)  # (L, N, 2)
+    i1[(x < lo0[:, None]) | (x >= (lo0 + t)[:, None])] = 0  # layers outside the back: empty
+    lo2 = C.CENTER + rows[:, 3]
+    i2 = _voxel_bounds(np.stack([lo2, lo2 + rows[:, 6]], 1), x)
+    bits2 = g["bits"][i2[:, 0]] ^ g["bits"][i2[:, 1]]  # (L, words)
+    return (g["from"][i1[..., 0]] ^ g["from"][i1[..., 1]])[..., None] & bits2[:, None, None, :]
 
 
-def _disc_mask(rows: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+def _disc_mask(rows: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(L, 8) discs -> (L, N, N) bool (a1, a2) masks."""
-    c1 = (C.CENTER + rows[:, 2]).double()
-    c2 = (C.CENTER + rows[:, 3]).double()
-    rad = C.DISC_RADIUS_SCALE * rows[:, 5].double()
+    c1 = (C.CENTER + rows[:, 2]).astype(np.float64)
+    c2 = (C.CENTER + rows[:, 3]).astype(np.float64)
+    rad = C.DISC_RADIUS_SCALE * rows[:, 5].astype(np.float64)
     d1 = (x - c1[:, None]) ** 2
     d2 = (x - c2[:, None]) ** 2
-    return (d1.unsqueeze(-1) + d2.unsqueeze(-2)) <= (rad * rad)[:, None, None]
+    return (d1[:, :, None] + d2[:, None, :]) <= (rad * rad)[:, None, None]
 
 
-def _segment_voxel_lists(rows: torch.Tensor, N: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The voxels of segment rows (L, 8) on an N^3 grid: (V,) the row of each, in row
-    order, and (V,) its flat index in one grid.
+def _segment_voxel_lists(rows: np.ndarray, N: int) -> list[np.ndarray]:
+    """The voxels of segment rows (L, 8) on an N^3 grid: per row, (V,) int64 flat
+    indices in one grid.
 
-    Each distinct row's voxels are kept (:data:`_KEPT_ROWS` rows per grid and device):
-    a search's candidates share their segments (a star base's spokes in every
-    candidate), and a segment costs a few dozen tensor operations where a box costs a
-    few.  Rows with values outside -128..127 (a segment copied far out of the grid) are
-    drawn and not kept.
+    Each distinct row's voxels are kept (:data:`_KEPT_ROWS` rows per grid): a search's
+    candidates share their segments (a star base's spokes in every candidate), and a
+    segment costs a few dozen tensor operations where a box costs a few.
     """
-    dev = rows.device
-    v = rows[:, 1:] + 128  # the ID is 17 throughout: the other 7 values, a byte each, are the key
-    if bool(((v < 0) | (v > 255)).any()):
-        return _segment_voxels(rows, N, C.GRID_SIZE / N)
-    key, inv = torch.unique((v * _BYTE_WEIGHTS.to(dev)).sum(1), return_inverse=True)
-    keys = key.tolist()
-    cache = _KEPT.setdefault((dev, N), {})
-    miss = [i for i, k in enumerate(keys) if k not in cache]
-    new = {}
-    if miss:
-        first = torch.full((len(keys),), len(rows), device=dev).scatter_reduce(
-            0, inv, torch.arange(len(rows), device=dev), "amin")  # a row of each key
-        seg, flat = _segment_voxels(rows.index_select(0, first[miss]), N, C.GRID_SIZE / N)
-        new = dict(zip((keys[i] for i in miss), flat.split(torch.bincount(seg, minlength=len(miss)).tolist())))
+    cache = _KEPT.setdefault(N, {})
+    keys = [r.tobytes() for r in rows]
+    new: dict = {}
+    for i, k in enumerate(keys):
+        if k not in cache and k not in new:
+            new[k] = i
+    if new:
+        seg, flat = _segment_voxels(torch.from_numpy(rows[list(new.values())]), N, C.GRID_SIZE / N)
+        seg, flat = seg.numpy(), flat.numpy()
+        new = dict(zip(new, np.split(flat, np.cumsum(np.bincount(seg, minlength=len(new)))[:-1])))
     lists = [new[k] if k in new else cache[k] for k in keys]
     if len(cache) + len(new) > _KEPT_ROWS:
         cache.clear()
     if len(new) <= _KEPT_ROWS:
         cache.update(new)
-    # row j's voxels: those of its key, in order
-    count = torch.tensor([len(t) for t in lists], device=dev)
-    j, p = _ragged(count.index_select(0, inv))
-    first = (count.cumsum(0) - count).index_select(0, inv)  # where each row's key's voxels begin
-    return j, torch.cat(lists).index_select(0, first.index_select(0, j) + p)
+    return lists
 
 
-_BYTE_WEIGHTS = 1 << torch.arange(0, 56, 8)
 _KEPT: dict = {}
 _KEPT_ROWS = 4096
-"""Segments whose voxels :func:`_segment_voxel_lists` keeps per (device, N) (a few MB)."""
+"""Segments whose voxels :func:`_segment_voxel_lists` keeps per N (a few MB)."""
 
 
 def forget_kept_drawings() -> None:
@@ -462,21 +469,21 @@ def _segment_group_voxels(N, a, e, r, ilo, ihi, scale) -> tuple[torch.Tensor, to
     return l, corner.index_select(0, l) + (i0 * N + i1) * N + i2
 
 
-def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool = False) -> torch.Tensor:
+def _draw(rows: np.ndarray, shape: np.ndarray, B: int, N: int, packed: bool = False,
+          device: torch.device | None = None) -> torch.Tensor:
     """Draw flat primitive rows (R, 8) int64 (IDs 0..18) of shapes ``shape`` (R,),
     shape-major (non-decreasing), into (B, N, N, N) bool occupancy, or with ``packed``
-    (B, N, N, ceil(N / 8)) uint8 bits (:func:`_pack`)."""
-    dev = rows.device
-    tab, grid = _tables(dev), _grid(dev, N)
-    x, word = grid["x"], grid["word"]
+    (B, N, N, ceil(N / 8)) uint8 bits (:func:`_pack`), on ``device`` (default CPU)."""
+    g = _grid(N)
+    x, word = g["x"], g["word"]
     nb = -(-N // 8)  # bytes of a packed a2 row
-    nw = grid["bits"].shape[-1]
+    nw = g["bits"].shape[-1]
 
     # rows grouped by class (stable, so each group stays shape-major)
-    cls = tab["class"].index_select(0, rows[:, 0])
-    by_cls = torch.argsort(cls, stable=True)
-    rows, shape = rows.index_select(0, by_cls), shape.index_select(0, by_cls)
-    n_term, n_back, n_seg, _ = torch.bincount(cls, minlength=4).tolist()
+    cls = _CLASS[rows[:, 0]]
+    by_cls = np.argsort(cls, kind="stable")
+    rows, shape = rows[by_cls], shape[by_cls]
+    n_term, n_back, n_seg, _ = np.bincount(cls, minlength=4).tolist()
     tr, ts = rows[:n_term], shape[:n_term]
     br, bs = rows[n_term:n_term + n_back], shape[n_term:n_term + n_back]
 
@@ -484,75 +491,68 @@ def _draw(rows: torch.Tensor, shape: torch.Tensor, B: int, N: int, packed: bool 
     # by (rank within their shape, shape): then the p-th rows of all shapes are one
     # contiguous slice and land on the prefix acc[:n_p] (no work on padding).
     n, rank = _starts(ts, B)
-    order = torch.argsort(n, descending=True, stable=True)
-    slot = torch.empty_like(order).scatter_(0, order, torch.arange(B, device=dev))  # shape -> row of acc
-    sizes = torch.bincount(rank).tolist() if n_term else [0]  # n_p: shapes with a p-th term row
-    acc = torch.empty(B, N, N, nw, dtype=word, device=dev)
-    acc[0 if n_back else sizes[0]:].zero_()  # the first term rows overwrite acc[:n_0] when there are no backs
+    order = np.argsort(-n, kind="stable")
+    slot = np.empty_like(order)
+    slot[order] = np.arange(B)  # shape -> row of acc
+    sizes = np.bincount(rank).tolist() if n_term else [0]  # n_p: shapes with a p-th term row
+    acc = np.empty((B, N, N, nw), dtype=word)
+    acc[0 if n_back else sizes[0]:] = 0  # the first term rows overwrite acc[:n_0] when there are no backs
 
-    # the tilted backs, mask(a0, a1) x interval(a2), written first into the empty acc
+    # the tilted backs, written first into the empty acc
     if n_back:
-        lo2 = C.CENTER + br[:, 3]
-        i2 = _voxel_bounds(torch.stack([lo2, lo2 + br[:, 6]], 1), x)
-        bits2 = grid["bits"].index_select(0, i2[:, 0]) ^ grid["bits"].index_select(0, i2[:, 1])  # (L, nw)
-        words = torch.where(_back_mask(br, x)[..., None], bits2[:, None, None, :], 0)  # (L, N, N, nw)
-        bslot = slot.index_select(0, bs)
-        if not bool((bs[1:] == bs[:-1]).any()):
-            acc.index_copy_(0, bslot, words)
-        else:  # index_copy_ keeps one of repeated indices: a shape's backs go in by rank
+        words = _back_words(br, g)
+        bslot = slot[bs]
+        if not (bs[1:] == bs[:-1]).any():
+            acc[bslot] = words
+        else:  # a shape's backs go in by rank (an index assignment keeps one of repeated indices)
             _, brank = _starts(bs, B)
             for r in range(int(brank.max()) + 1):
-                sel = (brank == r).nonzero(as_tuple=True)[0]
-                idx = bslot.index_select(0, sel)
-                acc.index_copy_(0, idx, acc.index_select(0, idx) | words.index_select(0, sel))
+                sel = np.flatnonzero(brank == r)
+                acc[bslot[sel]] |= words[sel]
 
     # the terms interval(a0) x words(a1): m0 all bits on or off per a0 layer, w the
     # packed a2 row per a1 (the a2 interval on the a1 interval, or a disc's rows)
     if n_term:
-        tr = tr.index_select(0, torch.argsort(rank * B + slot.index_select(0, ts)))
-        i = _voxel_bounds(_bounds(tr, tab), x)  # (T, 6) voxel bounds [lo0, lo1, lo2, hi0, hi1, hi2]
-        m = grid["from"].index_select(0, i.index_select(1, tab["lohi01"]).view(-1)).view(-1, 2, 2, N)
-        m0, m1 = (m[:, 0] ^ m[:, 1]).unbind(1)  # (T, N) each: all ones on the a0 / a1 interval
-        bits2 = grid["bits"].index_select(0, i[:, 2]) ^ grid["bits"].index_select(0, i[:, 5])  # (T, nw)
-        w = m1[:, :, None] & bits2[:, None, :]  # (T, N, nw)
-        disc = tab["disc"].index_select(0, tr[:, 0]).nonzero(as_tuple=True)[0]
-        if disc.numel():  # a disc's a2 row depends on a1
-            w.index_copy_(0, disc, _pack(_disc_mask(tr.index_select(0, disc), x), word))
-        # row p of every shape: acc[:k] |= m0 (x) w, through one reused buffer
-        m0, w = m0[:, :, None, None], w[:, None]  # (T, N, 1, 1) and (T, 1, N, nw)
-        tmp = torch.empty_like(acc[: sizes[0]]) if n_back or len(sizes) > 1 else None
+        tr = tr[np.argsort(rank * B + slot[ts])]
+        i = _voxel_bounds(_bounds(tr), x)  # (T, 6) voxel bounds [lo0, lo1, lo2, hi0, hi1, hi2]
+        m0 = g["from"][i[:, 0]] ^ g["from"][i[:, 3]]  # (T, N): all ones on the a0 interval
+        m1 = g["from"][i[:, 1]] ^ g["from"][i[:, 4]]  # and on the a1 interval
+        w = m1[:, :, None] & (g["bits"][i[:, 2]] ^ g["bits"][i[:, 5]])[:, None, :]  # (T, N, nw)
+        disc = np.flatnonzero(_DISC[tr[:, 0]])
+        if disc.size:  # a disc's a2 row depends on a1
+            w[disc] = _pack_np(_disc_mask(tr[disc], x), word)
+        # row p of every shape: acc[:k] |= m0 (x) w, through one reused buffer; (a1,
+        # word) is one axis, so that numpy's inner loop runs along it (nw is often 1)
+        m0, w, flat = m0[:, :, None], w.reshape(len(w), 1, N * nw), acc.reshape(B, N, N * nw)
+        tmp = np.empty_like(flat[:sizes[0]]) if n_back or len(sizes) > 1 else None
         start = 0
         for p, k in enumerate(sizes):
             if p == 0 and not n_back:  # nothing to OR with yet
-                torch.bitwise_and(m0[:k], w[:k], out=acc[:k])
+                np.bitwise_and(m0[:k], w[:k], out=flat[:k])
             else:
                 t = tmp[:k]
-                torch.bitwise_and(m0[start:start + k], w[start:start + k], out=t)
-                acc[:k].bitwise_or_(t)
+                np.bitwise_and(m0[start:start + k], w[start:start + k], out=t)
+                np.bitwise_or(flat[:k], t, out=flat[:k])
             start += k
 
-    # unpack: back to batch order, then each byte to 8 bools through the table
-    by = acc.view(torch.uint8).index_select(0, slot)  # (B, N, N, nb)
-    if packed and not n_seg:
-        return by
-
-    def unpack(b: torch.Tensor) -> torch.Tensor:
-        occ = tab["unpack"].index_select(0, b.reshape(-1).int()).view(torch.bool).view(len(b), N, N, nb * 8)
-        return occ[..., :N].contiguous() if nb * 8 != N else occ
-
-    # free segments
-    lo = n_term + n_back
-    seg_shape = shape[lo:lo + n_seg]
-    row, flat = _segment_voxel_lists(rows[lo:lo + n_seg], N) if n_seg else (shape[:0], shape[:0])
-    if packed:  # only the shapes with segments are unpacked, drawn on and packed again
-        sb, local = torch.unique_consecutive(seg_shape, return_inverse=True)  # rows are shape-major
-        occ = unpack(by.index_select(0, sb))
-        occ.view(-1)[flat + local.index_select(0, row) * N ** 3] = True
-        return by.index_copy_(0, sb, _pack(occ, torch.uint8))
-    occ = unpack(by)
+    by = acc.view(np.uint8)[slot]  # (B, N, N, nb), back in batch order
+    # free segments: their voxels' bits set in the packed grids
     if n_seg:
-        occ.view(-1)[flat + seg_shape.index_select(0, row) * N ** 3] = True
-    return occ
+        lo = n_term + n_back
+        lists = _segment_voxel_lists(rows[lo:lo + n_seg], N)
+        flat = np.concatenate(lists)
+        k = flat % N
+        byte = np.repeat(shape[lo:lo + n_seg], [len(v) for v in lists]) * (N * N * nb) + flat // N * nb + k // 8
+        np.bitwise_or.at(by.reshape(-1), byte, np.left_shift(1, k % 8).astype(np.uint8))
+    out = torch.from_numpy(by)
+    if device is not None and torch.device(device) != out.device:
+        out = out.to(device)
+    if packed:
+        return out
+    # each byte to 8 bools through the table (on the device: the grids cross packed)
+    occ = _device_tables(out.device)["unpack"].index_select(0, out.reshape(-1).int())
+    occ = occ.view(torch.bool).view(B, N, N, nb * 8)
+    return occ[..., :N].contiguous() if nb * 8 != N else occ
 
 
 @torch.no_grad()
@@ -575,17 +575,17 @@ def draw_primitives(rows: torch.Tensor, *, size: int = C.GRID_SIZE) -> torch.Ten
         if not torch.isfinite(rows).all():
             raise ShapeError("rows: expected finite values, got NaN or inf")
         rows = rows.round()
-    rows = rows.long()
-    sid = rows[..., 0]
-    if bool(((sid < 0) | (sid > C.ID_BACK_SUPPORT)).any()):
+    r = rows.detach().long().cpu().numpy()
+    sid = r[..., 0]
+    if ((sid < 0) | (sid > C.ID_BACK_SUPPORT)).any():
         bad = int(sid[(sid < 0) | (sid > C.ID_BACK_SUPPORT)][0])
         raise ShapeError(f"rows: expected draw IDs 0..18 (loops unrolled), got ID {bad}")
-    b, p = (sid != 0).nonzero(as_tuple=True)
-    return _draw(rows[b, p], b, rows.shape[0], size)
+    b, p = np.nonzero(sid != 0)
+    return _draw(r[b, p], b, rows.shape[0], size, device=rows.device)
 
 
 # ------------------------------------------------------------------ front door
-def _rows_of(programs: Sequence[Program], device) -> tuple[torch.Tensor, torch.Tensor]:
+def _rows_of(programs: Sequence[Program]) -> tuple[np.ndarray, np.ndarray]:
     """Programs -> flat unrolled rows (R, 8) and their shape index (R,)."""
     rows: list[list[int]] = []
     counts = []
@@ -595,8 +595,7 @@ def _rows_of(programs: Sequence[Program], device) -> tuple[torch.Tensor, torch.T
         rows += r
         counts.append(len(r))
     flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64, count=C.ROW_WIDTH * len(rows))
-    shape = np.repeat(np.arange(len(counts)), counts)
-    return (torch.from_numpy(flat).view(-1, C.ROW_WIDTH).to(device), torch.from_numpy(shape).to(device))
+    return flat.reshape(-1, C.ROW_WIDTH), np.repeat(np.arange(len(counts)), counts)
 
 
 @torch.no_grad()
@@ -608,7 +607,8 @@ def execute(programs, *, size: int = C.GRID_SIZE, device: Device | None = None,
         programs: one program (a tuple of statements), a list of them, or a tensor /
             array of blocks ``(B, K, 3, 8)`` or ``(K, 3, 8)``.
         size: N, the side of the grid (coordinates scale by N / 32).
-        device: where to compute; defaults to the tensor's device, else CPU.
+        device: where the grids go; defaults to the tensor's device, else CPU (they
+            are drawn on the host either way).
 
         packed: return the grids bit-packed along a2 instead, (B, N, N, ceil(N / 8))
             uint8: voxel ``[i, j, k]`` is bit ``k % 8`` of byte ``[i, j, k // 8]`` (a
@@ -628,15 +628,14 @@ def execute(programs, *, size: int = C.GRID_SIZE, device: Device | None = None,
     if isinstance(programs, np.ndarray):
         programs = torch.from_numpy(programs)
     if isinstance(programs, torch.Tensor):
-        t = programs.to(device) if device is not None else programs
+        t = programs
         if t.dim() == 3 and tuple(t.shape[1:]) == (C.NUM_STEPS, C.ROW_WIDTH):
             t = t.unsqueeze(0)  # one program
-        rows, shape = _unroll_flat(t)
-        return _draw(rows, shape, t.shape[0], size, packed)
+        rows, shape = _unroll_flat(_host_blocks(t))
+        return _draw(rows, shape, t.shape[0], size, packed, device if device is not None else t.device)
     if isinstance(programs, tuple) and (not programs or isinstance(programs[0], (Draw, For))):
         programs = [programs]
     if not isinstance(programs, (list, tuple)):
         raise ProgramError(f"execute: expected programs or a blocks tensor, got {type(programs).__name__}")
-    dev = torch.device(device) if device is not None else torch.device("cpu")
-    rows, shape = _rows_of(programs, dev)
-    return _draw(rows, shape, len(programs), size, packed)
+    rows, shape = _rows_of(programs)
+    return _draw(rows, shape, len(programs), size, packed, device)

@@ -128,32 +128,30 @@ def same_grids(a, b):
     return (x == y).all(1)
 
 
-_BIT_COUNTS: dict = {}  # device -> (256,) uint8 set bits of each byte
-
-
 def count_bits(packed):
     """(B, ...) bit-packed tensor (uint8 bytes or int64 words) -> (B,) int64 number of
     set bits per row: :func:`count_true` of the unpacked masks.
 
-    Each byte becomes its bit count through a table, then the counts are summed as in
-    :func:`count_true`, 31 words at a time (a byte lane then holds at most 248).
+    A branch-free popcount of each 64-bit word (bit pairs, then nibbles, then bytes
+    summed, the byte counts gathered into the top byte by one multiplication; masks
+    keep the top bit clear, so arithmetic shifts of negative words do no harm), then
+    summed per row (measured: 2-3x faster than counting each byte through a table).
     """
     import torch
     import torch.nn.functional as F
 
-    x = packed.reshape(packed.shape[0], -1).contiguous().view(torch.uint8)
-    table = _BIT_COUNTS.get(x.device)
-    if table is None:
-        table = torch.tensor([bin(v).count("1") for v in range(256)], dtype=torch.uint8, device=x.device)
-        _BIT_COUNTS[x.device] = table
-    c = table.index_select(0, x.view(-1).int()).view(x.shape)
-    group = 8 * 31
-    pad = -c.shape[1] % group
-    if pad:
-        c = F.pad(c, (0, pad))
-    words = c.view(torch.int64).view(c.shape[0], -1, 31).sum(-1)
-    shifts = torch.arange(0, 64, 8, device=x.device)
-    return ((words[..., None] >> shifts) & 255).sum((1, 2))
+    x = packed.reshape(packed.shape[0], -1).contiguous()
+    if x.dtype != torch.int64:
+        x = x.view(torch.uint8)
+        if x.shape[1] % 8:
+            x = F.pad(x, (0, -x.shape[1] % 8))
+        x = x.view(torch.int64)
+    y = (x >> 1).bitwise_and_(0x5555555555555555)
+    x = x - y  # each bit pair: its count
+    y = (x >> 2).bitwise_and_(0x3333333333333333)
+    x = x.bitwise_and(0x3333333333333333).add_(y)  # each nibble
+    x.add_(x >> 4).bitwise_and_(0x0F0F0F0F0F0F0F0F)  # each byte
+    return x.mul_(0x0101010101010101).bitwise_right_shift_(56).sum(1)
 
 
 def iou_batch(a: Any, b: Any, *, threshold: float = IOU_THRESHOLD):

@@ -19,6 +19,7 @@ blocks (plus the one stop block) are encoded in one batched convolution.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import torch
@@ -130,8 +131,8 @@ class VoxelEncoder(nn.Module):
         if kept is not None and kept[0] == key:
             self.__dict__["_folded"] = kept
             return kept[1]
-        out = copy.deepcopy(self).eval().requires_grad_(False)
-        with torch.no_grad():
+        with torch.no_grad(), torch.inference_mode(False):  # kept across calls: normal tensors, even in a search
+            out = copy.deepcopy(self).eval().requires_grad_(False)
             for seq in (out.stem, out.body):
                 for i, norm in enumerate(seq):
                     if isinstance(norm, nn.BatchNorm3d):
@@ -142,6 +143,21 @@ class VoxelEncoder(nn.Module):
                         seq[i] = nn.Identity()
         self.__dict__["_folded"] = (key, out)  # not a submodule: out of state_dict, .to and .train
         return out
+
+
+def _inferring(fn):
+    """Run a search (``fn`` returning a dict of tensors) in ``torch.inference_mode``:
+    none of its many small tensors carries a version counter or autograd state
+    (measured: 4-5% of ``bench infer``).  Its tensors come back as normal ones (cloned
+    outside the mode), so that callers may edit them in place."""
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        if torch.is_inference_mode_enabled():
+            return fn(*args, **kwargs)
+        with torch.inference_mode():
+            out = fn(*args, **kwargs)
+        return {k: v.clone() for k, v in out.items()}
+    return run
 
 
 class ProgramGenerator(nn.Module):
@@ -223,7 +239,7 @@ class ProgramGenerator(nn.Module):
         return logits, arg_logits
 
     # -- inference
-    @torch.no_grad()
+    @_inferring
     def infer(self, target: torch.Tensor, *, soft: bool = False, refine: int = 0,
               polish: int = 0, retry: int = 0, settle: bool = True, order: bool = True, refit: bool = True,
               sidestep: int = C.SIDESTEP_WIDTH, append: bool = True, force: torch.Tensor | None = None,
@@ -748,7 +764,7 @@ class GeneratorPair(nn.Module):
     def cfg(self) -> GeneratorConfig:
         return self.first.cfg
 
-    @torch.no_grad()
+    @_inferring
     def infer(self, target: torch.Tensor, **search) -> dict[str, torch.Tensor]:
         """:meth:`ProgramGenerator.infer` of the first, the second's where it does better."""
         from img2prog.executor.symbolic import execute

@@ -146,7 +146,7 @@ def test_rotated_segments_match_naive():
 def test_drawings_kept_between_calls_are_the_ones_drawn(monkeypatch):
     """Segments are drawn once and kept: the same voxels (with backs and discs beside
     them) from a cold cache, a warm one, one that overflows within a call, and one that
-    holds nothing; a segment copied out of the key's range is drawn without being kept."""
+    holds nothing; a segment copied far out of the grid draws nothing."""
     import img2prog.executor.symbolic as S
 
     progs = [parse_program("For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-15, 0, 0), G=(-15, 9, 0, 1))\nEndFor"),
@@ -167,8 +167,8 @@ def test_drawings_kept_between_calls_are_the_ones_drawn(monkeypatch):
         assert all(len(c) <= limit for c in S._KEPT.values())
         if limit == 4096:  # one drawing per distinct segment row
             seg = {tuple(r) for p in progs for r in unroll(p).tolist() if r[0] == C.ID_LINE}
-            assert len(S._KEPT[torch.device("cpu"), N]) == len(seg)
-    far = torch.tensor([[C.ID_LINE, 100, 0, 0, 140, 0, 0, 1]])  # beyond the key's byte
+            assert len(S._KEPT[N]) == len(seg)
+    far = torch.tensor([[C.ID_LINE, 100, 0, 0, 140, 0, 0, 1]])
     assert not execute(torch.cat([far, torch.zeros(2, C.ROW_WIDTH, dtype=torch.long)])[None, None]).any()
 
 

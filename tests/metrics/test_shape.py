@@ -217,13 +217,15 @@ def test_count_bits_counts_the_bits_of_packed_masks():
     from img2prog.metrics.shape import count_bits, count_true
 
     g = torch.Generator().manual_seed(1)
-    for n in (32, 16, 12):
+    for n in (32, 16, 12, 5):  # 5: rows of 25 bytes, not whole words
         m = torch.rand(9, n, n, n, generator=g) > 0.4
-        m[0] = True
+        m[0] = True  # every word -1: the popcount's shifts of negative words
         m[1] = False
         packed = _pack(m, torch.uint8)
         assert torch.equal(count_bits(packed), count_true(m))
         assert count_bits(packed)[0] == n ** 3 and count_bits(packed)[1] == 0
+        if packed[0].numel() % 8 == 0:  # as int64 words, as the search packs them
+            assert torch.equal(count_bits(packed.reshape(9, -1).view(torch.int64)), count_true(m))
         assert torch.equal(count_true(m), m.flatten(1).sum(1))
 
 
