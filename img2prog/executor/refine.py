@@ -38,10 +38,18 @@ from img2prog.core import constants as C
 
 
 def _id_mask(tokens: torch.Tensor, ids) -> torch.Tensor:
-    """(...) statement IDs -> (...) bool: which are in ``ids``."""
-    table = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=tokens.device)
-    table[list(ids)] = True
+    """(...) statement IDs -> (...) bool: which are in ``ids`` (a set, or a dict's keys)."""
+    key = (frozenset(ids), tokens.device)
+    table = _ID_TABLES.get(key)
+    if table is None:  # built once per ID set (the search asks some thousand times a batch)
+        if len(_ID_TABLES) > 512:
+            _ID_TABLES.clear()
+        table = _ID_TABLES[key] = torch.zeros(C.VOCAB_SIZE, dtype=torch.bool, device=tokens.device)
+        table[sorted(key[0])] = True
     return table[tokens.clamp(0, C.VOCAB_SIZE - 1)]
+
+
+_ID_TABLES: dict = {}
 
 
 def _draws_as(programs: torch.Tensor, drawn: torch.Tensor, *, size: int) -> torch.Tensor:
@@ -116,7 +124,7 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
         (B, 3, 8) int64, the refined blocks.
     """
     from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
+    from img2prog.metrics.shape import count_bits
 
     N, P = target.shape[-1], moves.shape[1]
     block = block.clone()
@@ -125,15 +133,15 @@ def refine_blocks(target: torch.Tensor, canvas: torch.Tensor, block: torch.Tenso
         return block
     tgt, cnv = target[live].bool(), canvas[live].bool()
     # IoU(canvas | b, target) = (|C & T| + |b & (T - C)|) / (|C | T| + |b - (C | T)|)
-    gain, outside = tgt & ~cnv, ~(tgt | cnv)
     base_i = (tgt & cnv).flatten(1).sum(1).float()
     base_u = (tgt | cnv).flatten(1).sum(1).float()
+    gain, outside = _bits(tgt & ~cnv), _bits(~(tgt | cnv))  # scored on packed bits: 8x fewer bytes
 
     def score(blocks: torch.Tensor, r: torch.Tensor) -> torch.Tensor:  # (Q, 3, 8) blocks of shapes r
-        occ = execute(blocks[:, None], size=N)
+        occ = _bits(execute(blocks[:, None], size=N, packed=True), packed=True)
 
         def count(mask: torch.Tensor) -> torch.Tensor:  # |occ & mask|
-            return count_true(occ & mask[r]).float()
+            return count_bits(occ & mask[r]).float()
 
         return (base_i[r] + count(gain)) / (base_u[r] + count(outside)).clamp(min=1)
 

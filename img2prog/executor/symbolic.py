@@ -342,6 +342,26 @@ def _voxel_bounds(bounds: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _back_words(rows: np.ndarray, g: dict) -> np.ndarray:
+    """(L, 8) tilted backs -> (L, N, N, words) their packed drawings (:func:`_draw_backs`),
+    each distinct row's kept (:data:`_KEPT_ROWS` per grid: a search's candidates share
+    their backs, and a back costs several times a box)."""
+    cache = _KEPT.setdefault(("back", len(g["x"])), {})
+    keys = [r.tobytes() for r in rows]
+    new: dict = {}
+    for i, k in enumerate(keys):
+        if k not in cache and k not in new:
+            new[k] = i
+    if new:
+        new = dict(zip(new, _draw_backs(rows[list(new.values())], g)))
+    out = np.stack([new[k] if k in new else cache[k] for k in keys])
+    if len(cache) + len(new) > _KEPT_ROWS:
+        cache.clear()
+    if len(new) <= _KEPT_ROWS:
+        cache.update(new)
+    return out
+
+
+def _draw_backs(rows: np.ndarray, g: dict) -> np.ndarray:
     """(L, 8) tilted backs -> (L, N, N, words) their packed drawings: per a0 layer, the
     a1 interval shifted by that layer's share of the tilt, by a2 interval."""
     x = g["x"]
@@ -375,7 +395,7 @@ def _segment_voxel_lists(rows: np.ndarray, N: int) -> list[np.ndarray]:
     candidates share their segments (a star base's spokes in every candidate), and a
     segment costs a few dozen tensor operations where a box costs a few.
     """
-    cache = _KEPT.setdefault(N, {})
+    cache = _KEPT.setdefault(("segment", N), {})
     keys = [r.tobytes() for r in rows]
     new: dict = {}
     for i, k in enumerate(keys):
@@ -395,12 +415,13 @@ def _segment_voxel_lists(rows: np.ndarray, N: int) -> list[np.ndarray]:
 
 _KEPT: dict = {}
 _KEPT_ROWS = 4096
-"""Segments whose voxels :func:`_segment_voxel_lists` keeps per N (a few MB)."""
+"""Segments and backs whose drawings :func:`_segment_voxel_lists` and
+:func:`_back_words` keep, per kind and N (a few MB each)."""
 
 
 def forget_kept_drawings() -> None:
-    """Drop the segment drawings kept between calls (memory back; what a benchmark of
-    the cold path clears before each call)."""
+    """Drop the segment and back drawings kept between calls (memory back; what a
+    benchmark of the cold path clears before each call)."""
     _KEPT.clear()
 
 

@@ -167,7 +167,7 @@ def test_drawings_kept_between_calls_are_the_ones_drawn(monkeypatch):
         assert all(len(c) <= limit for c in S._KEPT.values())
         if limit == 4096:  # one drawing per distinct segment row
             seg = {tuple(r) for p in progs for r in unroll(p).tolist() if r[0] == C.ID_LINE}
-            assert len(S._KEPT[N]) == len(seg)
+            assert len(S._KEPT["segment", N]) == len(seg)
     far = torch.tensor([[C.ID_LINE, 100, 0, 0, 140, 0, 0, 1]])
     assert not execute(torch.cat([far, torch.zeros(2, C.ROW_WIDTH, dtype=torch.long)])[None, None]).any()
 
