@@ -808,17 +808,28 @@ def from_spec(spec: tuple):
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
     """The refits of :meth:`ProgramGenerator.infer` (seat columns, tilted backs, missed
     stars, stars, segments, loops, bars on beams), each
-    program they move polished again; only the shapes ``rows`` when given.
+    program they move polished again; only the shapes ``rows`` when given.  Each refit
+    keeps a change only where it raises the IoU, so shapes drawn exactly are left out
+    from the start (most of a batch: each refit would score them again).
     (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.refine import _draws_as
+
+    blocks = blocks.clone()
+    rows = torch.arange(len(blocks), device=blocks.device) if rows is None else rows
+    if len(rows):
+        rows = rows[~_draws_as(blocks[rows], target[rows], size=target.shape[-1])]
+    if len(rows):
+        blocks[rows] = _refit_all(target[rows], blocks[rows], polish=polish)
+    return blocks
+
+
+def _refit_all(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> torch.Tensor:
+    """:func:`_refit`'s chain on every shape.  (B, N, N, N) bool, (B, K, 3, 8) -> same."""
     from img2prog.executor.refine import (add_missed_stars, polish_programs, refit_backs, refit_bars_on_beams,
                                           refit_columns, refit_lines, refit_loops, refit_spokes,
                                           unwrap_single_loops)
 
     blocks = blocks.clone()
-    if rows is not None:
-        if len(rows):
-            blocks[rows] = _refit(target[rows], blocks[rows], polish=polish)
-        return blocks
     plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
     fit = refit_backs(target, refit_columns(target, plain))
     fit = refit_lines(target, refit_spokes(target, add_missed_stars(target, fit)))
