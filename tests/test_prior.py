@@ -152,13 +152,50 @@ def test_box_swaps_keep_the_box():
     assert not (alt[owner == 1][:, 1, 0, 0] == C.ID_SIDEBOARD).any()
     assert (alt[owner == 1][:, 1, 0, 0] == C.ID_LEG_CUBOID).any()
     assert not (alt[..., 0] == b[owner][..., 0]).all((1, 2)).any()  # each changes one ID
-    # a back untilted is a box; a tilted one is not
+    # a back untilted is a box; a tilted one, the box of its layers before the first shift
     panel = torch.zeros(2, 10, 3, 8, dtype=torch.long)
     panel[0, 0, 0] = torch.tensor([C.ID_SIDEBOARD, 0, 9, -10, 13, 1, 20, 0])
     panel[1, 0, 0] = torch.tensor([C.ID_BACK, 0, 8, -10, 13, 2, 20, 3])
     alt, owner = _box_swaps(panel)
-    assert torch.equal(owner, torch.zeros_like(owner))
-    assert (alt[:, 0, 0] == torch.tensor([C.ID_BACK, 0, 8, -10, 13, 2, 20, 0])).all(1).any()
+    assert (alt[owner == 0][:, 0, 0] == torch.tensor([C.ID_BACK, 0, 8, -10, 13, 2, 20, 0])).all(1).any()
+    lead = alt[owner == 1]  # round(3 k / 13) is 0 for k < 3
+    assert len(lead) and (lead[:, 0, 0] == torch.tensor([C.ID_BACK, 0, 8, -10, 3, 2, 20, 0])).all(1).any()
+    want = execute(panel[1:])[0]
+    want[C.CENTER + 3:] = False
+    assert (execute(lead) == want).all()
+
+
+def test_prior_check_unwrites_a_back_support_tilted_into_the_back():
+    # held-out shape 3347 of stream 33000003, read by the budget pair (1.67 CPU-hours) as
+    # two tilted backs: the back support written as a back tilted by one whose shifted
+    # layers the back above hides. Its leading box, as a back support, draws the same
+    # voxels, is plausible, and settles to the label.
+    import torch
+
+    from img2prog.dsl import parse_program, to_blocks
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+    from img2prog.models.generator import _box_swaps, exact_share
+
+    legs = ("Draw(Top, Rectangle, P=(-1, -2, 0), G=(3, 8, 10))\n"
+            "For(2, Translation, u=(0, 15, 0))\n For(2, Translation, u=(0, 0, 19))\n"
+            "  Draw(Leg, Cuboid, P=(-11, -10, -10), G=(10, 1, 1))\n EndFor\nEndFor\n"
+            "For(2, Translation, u=(0, 0, 10))\n Draw(HorizontalBar, Cuboid, P=(5, -7, -6), G=(2, 12, 2))\nEndFor\n"
+            "For(2, Translation, u=(0, 0, 19))\n Draw(HorizontalBar, Cuboid, P=(-8, -9, -10), G=(2, 14, 1))\nEndFor\n"
+            "Draw(Back, Cuboid, P=(5, 5, -7), G=(7, 2, 14, 4))\n")
+
+    def blocks(src):
+        return torch.from_numpy(to_blocks(parse_program(src)))[None]
+
+    truth = settle_programs(blocks(legs + "Draw(BackSupport, Cuboid, P=(2, 5, -4), G=(3, 2, 8))"))
+    read = blocks(legs + "Draw(Back, Cuboid, P=(2, 5, -4), G=(6, 2, 8, 1))")
+    target = execute(truth)
+    assert torch.equal(execute(read), target) and exact_share(read, target) == 0
+    alt, _ = _box_swaps(read)
+    same = alt[(execute(alt) == target).flatten(1).all(1)]
+    share = exact_share(same, target.expand(len(same), -1, -1, -1))
+    assert (share > 0).any()
+    assert (settle_programs(same[share > 0]) == truth).flatten(1).all(1).all()
 
 
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
@@ -260,3 +297,34 @@ def test_prior_check_grows_a_part_the_network_cut_short():
     target = execute(label).unsqueeze(1).float()
     got = model._reconsider(target, read, polish=C.POLISH_ROUNDS, settled=True)  # no decodings: no network
     assert torch.equal(got, label)
+
+
+def test_prior_check_merges_a_back_written_as_two():
+    # held-out chair 3861 of stream 35000003, read by the budget pair as two tilted
+    # backs, each tilted less: one back over both, at some tilt, draws the same voxels,
+    # is plausible, and settles to the label
+    import torch
+
+    from img2prog.dsl import parse_program, to_blocks
+    from img2prog.executor import execute
+    from img2prog.executor.refine import settle_programs
+    from img2prog.models.generator import _back_merges, exact_share
+
+    chair = ("Draw(Top, Rectangle, P=(-9, -1, 0), G=(4, 5, 7))\nDraw(Support, Cuboid, P=(-11, -1, 0), G=(2, 1))\n"
+             "Draw(Base, Circle, P=(-13, -1, 0), G=(2, 4))\nFor(2, Translation, u=(0, 0, 7))\n"
+             " Draw(HorizontalBar, Cuboid, P=(-2, -7, -4), G=(2, 9, 1))\nEndFor\n"
+             "For(2, Translation, u=(0, 0, 7))\n Draw(ChairBeam, Cuboid, P=(-5, -7, -4), G=(3, 1, 1))\nEndFor\n"
+             "{back}\nDraw(BackSupport, Cuboid, P=(-5, 3, -1), G=(3, 1, 2))")
+
+    def blocks(back):
+        return torch.from_numpy(to_blocks(parse_program(chair.format(back=back))))[None]
+
+    truth = settle_programs(blocks("Draw(Back, Cuboid, P=(-2, 2, -4), G=(15, 2, 8, 4))"))
+    read = blocks("Draw(Back, Cuboid, P=(-2, 2, -4), G=(7, 2, 8, 2))\nDraw(Back, Cuboid, P=(2, 3, -4), G=(11, 2, 8, 3))")
+    target = execute(truth)
+    assert torch.equal(execute(read), target) and exact_share(read, target) == 0
+    alt, owner = _back_merges(read)
+    assert len(alt) == C.BACK_REFIT[2] + 1 and (owner == 0).all()
+    same = alt[(execute(alt) == target).flatten(1).all(1)]
+    share = exact_share(same, target.expand(len(same), -1, -1, -1))
+    assert (share > 0).any() and (settle_programs(same[share > 0]) == truth).flatten(1).all(1).all()

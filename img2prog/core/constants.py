@@ -103,7 +103,7 @@ SPOKE_REFIT_COPIES: tuple[int, ...] = (3, 4, 5, 6)
 the executor turns a segment's copies by 360 / clamp(n, 3, 6) degrees)."""
 SPOKE_REFIT_REACH: int = 1
 """Spokes starting within this many voxels (along each axis) of one another are one star's."""
-COLUMN_REFIT_MIN_IOU: float = 0.98
+COLUMN_REFIT_MIN_IOU: float = 0.97
 """Seat, support and base are refitted layer by layer (:func:`img2prog.executor.refine.refit_columns`)
 only in shapes drawn at least this well: a thin support or base a voxel narrower or wider
 than what a network merged it into is worth a fraction of a percent of IoU."""

@@ -2426,14 +2426,15 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     rectangle they draw: a plain square or rectangle top and a translation loop of two
     boxes (:data:`_FLANK_IDS`) stepping along a1 or a2 only, each copy within the top's
     extent across the step (a back may hide the rest: stream-25 shape 1169) and in a0
-    spanning its top face and at least its bottom one, the first
-    copy touching or overlapping the top's low end along the step, the second its high
-    end, the three spanning an even length centred on the top; the top becomes the
-    rectangle of the three and the loop goes, or where the copies reach lower, ends at
-    the seat's bottom face -- kept when the drawing is the same (a chair's seat written
-    as a square and two side panels or bars: stream-4 shape 2401 of a narrow generator
-    pair; as a square between side panels standing up to its top face: stream-23 shapes
-    955, 3130 and 4395; templates put arms above the seat, never beside it).
+    spanning its top face and at least its bottom one, each copy touching or
+    overlapping the top along the step, the three spanning an even length; the top
+    becomes the rectangle of the three and the loop goes, or where the copies reach
+    lower, ends at the seat's bottom face -- kept when the drawing is the same (a
+    chair's seat written as a square and two side panels or bars: stream-4 shape 2401
+    of a narrow generator pair; as a square between side panels standing up to its top
+    face: stream-23 shapes 955, 3130 and 4395; as a square a bar narrower, a pair of
+    bars with one copy inside it and one beside it: stream-22 shape 2937, stream-34
+    shape 3022; templates put arms above the seat, never beside it).
     (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import row_bounds
 
@@ -2459,16 +2460,18 @@ def tops_between_flanks_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     same &= (tb[n, across] <= pb[n, across]) & (pb[n, 3 + across] <= tb[n, 3 + across])
     lo0, hi0 = pb[n, axis], pb[n, 3 + axis]  # the first copy; the second is shifted by step
     t_lo, t_hi = tb[n, axis], tb[n, 3 + axis]
-    joined = (step > 0) & (lo0 <= t_lo) & (t_lo <= hi0) & (lo0 + step <= t_hi) & (t_hi <= hi0 + step)
-    centred = (lo0 + hi0 + step == t_lo + t_hi) & ((hi0 + step - lo0) % 2 == 0)
-    ok = (same & joined & centred).nonzero(as_tuple=True)[0]
+    # each copy touches or overlaps the top along the step: the three span one interval
+    joined = (step > 0) & (lo0 <= t_hi) & (t_lo <= hi0) & (lo0 + step <= t_hi) & (t_lo <= hi0 + step)
+    u_lo, u_hi = torch.minimum(lo0, t_lo), torch.maximum(hi0 + step, t_hi)
+    ok = (same & joined & ((u_hi - u_lo) % 2 == 0)).nonzero(as_tuple=True)[0]
     if not len(ok):
         return blocks.clone()
     b, kt, kp, axis, tb, pb, step = b[ok], kt[ok], kp[ok], axis[ok], tb[ok], pb[ok], step[ok]
+    u_lo, u_hi = u_lo[ok], u_hi[ok]
     n = torch.arange(len(ok), device=blocks.device)
-    lo, hi = tb[:, :3] - C.CENTER, tb[:, 3:] - C.CENTER  # the three's box: the top's, along the step the copies'
-    lo[n, axis] = pb[n, axis] - C.CENTER
-    hi[n, axis] = pb[n, 3 + axis] + step - C.CENTER
+    lo, hi = tb[:, :3] - C.CENTER, tb[:, 3:] - C.CENTER  # the three's box: the top's, along the step theirs
+    lo[n, axis] = u_lo - C.CENTER
+    hi[n, axis] = u_hi - C.CENTER
     row = torch.zeros(len(ok), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
     row[:, 0], row[:, 1], row[:, 4] = C.ID_TOP_RECTANGLE, lo[:, 0], hi[:, 0] - lo[:, 0]
     row[:, 2], row[:, 5] = (lo[:, 1] + hi[:, 1]) // 2, (hi[:, 1] - lo[:, 1]) // 2

@@ -660,7 +660,8 @@ class ProgramGenerator(nn.Module):
 
         def rewrites(odd):  # a locker written as a bar or as a sideboard; a seat and the base under it as one base
             (sw, so), (bx, bo), (sp, po) = _id_swaps(blocks[odd]), _box_swaps(blocks[odd]), _splits(blocks[odd])
-            a, sa = exact_forms(torch.cat([sw, bx]), torch.cat([so, bo]), odd, ranged_first=False)
+            mg, mo = _back_merges(blocks[odd])  # a back as two
+            a, sa = exact_forms(torch.cat([sw, bx, mg]), torch.cat([so, bo, mo]), odd, ranged_first=False)
             b, sb = exact_forms(sp, po, odd, ranged_first=True)  # every layer, every ID: many
             return torch.cat([a, b]), torch.cat([sa, sb])
 
@@ -926,20 +927,33 @@ def _box_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     (``_BOX_IDS``) written as another such ID drawing the same box, its arguments
     rewritten for that ID: a corner and a span, or a centre and a half span, which
     needs an even span, and a square's two equal ones (a locker written as the
-    sideboard of its box; a back untilted).  (S, K, 3, 8) and their shape indices (S,)."""
+    sideboard of its box; a back untilted).  A tilted back counts as the box of its
+    layers before the first shift, the rest of it dropped (a back support written as
+    a back tilted by one, its shifted layers hidden in the back above).  (S, K, 3, 8)
+    and their shape indices (S,)."""
     from img2prog.executor.refine import _id_mask
     from img2prog.executor.symbolic import row_bounds
 
     tok = blocks[..., 0]
-    boxes = _id_mask(tok, _BOX_IDS) & ((tok != C.ID_BACK) | (blocks[..., 7] == 0))
+    rows = blocks.clone()
+    tilted = (tok == C.ID_BACK) & (blocks[..., 7] != 0)
+    if bool(tilted.any()):  # its leading layers: round(tilt * k / t) == 0, as the executor shifts them
+        t = rows[..., 4].clamp(min=1)
+        layer = torch.arange(C.GRID_SIZE, device=blocks.device)
+        shift = torch.round(rows[..., 7, None].double() * layer / t[..., None].double())
+        lead = ((shift == 0) & (layer < t[..., None])).long().cumprod(-1).sum(-1)
+        tilted &= (lead > 0) & (lead < rows[..., 4])
+        rows[..., 4] = torch.where(tilted, lead, rows[..., 4])
+        rows[..., 7] = torch.where(tilted, 0, rows[..., 7])
+    boxes = _id_mask(tok, _BOX_IDS) & ((tok != C.ID_BACK) | (blocks[..., 7] == 0) | tilted)
     b, k, st = boxes.nonzero(as_tuple=True)
-    box = row_bounds(blocks[b, k, st]) - C.CENTER  # (n, 6) [lo0, lo1, lo2, hi0, hi1, hi2]
+    box = row_bounds(rows[b, k, st]) - C.CENTER  # (n, 6) [lo0, lo1, lo2, hi0, hi1, hi2]
     lo, span = box[:, :3], box[:, 3:] - box[:, :3]
     out, owner = [], []
     for new in _BOX_IDS:
         row = torch.zeros(len(b), C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
         row[:, 0], row[:, 1], row[:, 4] = new, lo[:, 0], span[:, 0]
-        ok = tok[b, k, st] != new
+        ok = (tok[b, k, st] != new) | tilted[b, k, st]
         centred = [new in C.CENTRED_RECTANGLES | C.CENTRED_SQUARES | C.CENTRED_A1_PANELS,
                    new in C.CENTRED_RECTANGLES | C.CENTRED_SQUARES]
         for j in (1, 2):  # a1, a2
@@ -1078,6 +1092,38 @@ def _splits(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     prog[n, -1] = 0
     prog[n, -1, 0] = upper
     return _mask_unused(prog), bb
+
+
+def _back_merges(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every program of ``blocks`` (B, K, 3, 8) with two plain backs of one a1 width
+    and one a2 span, one starting below the other and ending below its top face,
+    written as one back from the lower's bottom face to the upper's top face at the
+    lower's a1 start, with every tilt the back refit tries (``C.BACK_REFIT``); the upper's
+    block goes (a tilted back written as two, each tilted less: stream-35 chair 3861
+    of the budget pair).  (S, K, 3, 8) and their shape indices (S,)."""
+    from img2prog.executor.refine import _without
+
+    dev = blocks.device
+    first = blocks[:, :, 0]  # (B, K, 8)
+    back = (first[..., 0] == C.ID_BACK) & (blocks[:, :, 1, 0] == C.ID_VACANT)
+
+    def same(c):
+        return first[:, :, None, c] == first[:, None, :, c]
+
+    top = first[..., 1] + first[..., 4]
+    pair = back[:, :, None] & back[:, None, :] & same(3) & same(5) & same(6)
+    pair &= (first[:, :, None, 1] < first[:, None, :, 1]) & (top[:, :, None] < top[:, None, :])  # i below j
+    b, i, j = pair.nonzero(as_tuple=True)
+    if not len(b):
+        return blocks[:0], b
+    tilts = torch.arange(C.BACK_REFIT[2] + 1, device=dev)
+    p, tilt = (x.flatten() for x in torch.meshgrid(torch.arange(len(b), device=dev), tilts, indexing="ij"))
+    b, i, j = b[p], i[p], j[p]
+    n = torch.arange(len(b), device=dev)
+    prog = blocks[b].clone()
+    prog[n, i, 0, 4] = top[b, j] - first[b, i, 1]
+    prog[n, i, 0, 7] = tilt
+    return _without(prog, n, j), b
 
 
 def exact_share(programs: torch.Tensor, target: torch.Tensor, *, settled: bool = False,

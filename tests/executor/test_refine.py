@@ -1478,6 +1478,16 @@ SAME_DRAWING = {
         "Draw(Top, Circle, P=(-5, 0, 0), G=(3, 7))\nFor(2, Translation, u=(0, 0, 6))\n"
         "  Draw(HorizontalBar, Cuboid, P=(-1, -5, -4), G=(2, 8, 2))\nEndFor\nFor(2, Translation, u=(0, 6, 0))\n"
         "  For(2, Translation, u=(0, 0, 6))\n    Draw(ChairBeam, Cuboid, P=(-1, -3, -4), G=(2, 1, 2))\n  EndFor\nEndFor"),
+    "a seat as a square a bar narrower and a bar pair, one copy inside it (stream-34 chair 3022)": (
+        "tops_between_flanks_as_one",
+        "Draw(Top, Rectangle, P=(1, 0, 0), G=(1, 6, 7))\nFor(2, Translation, u=(0, 0, 10))\n"
+        "  Draw(Leg, Cuboid, P=(-11, -6, -6), G=(12, 2, 2))\nEndFor\nFor(2, Translation, u=(0, 0, 10))\n"
+        "  Draw(Leg, Cuboid, P=(-11, 4, -6), G=(22, 2, 2))\nEndFor\nDraw(Back, Cuboid, P=(6, 4, -4), G=(5, 2, 8, 0))",
+        "Draw(Top, Square, P=(1, 0, -1), G=(1, 6))\nFor(2, Translation, u=(0, 0, 10))\n"
+        "  Draw(Leg, Cuboid, P=(-11, -6, -6), G=(12, 2, 2))\nEndFor\nFor(2, Translation, u=(0, 0, 10))\n"
+        "  Draw(Leg, Cuboid, P=(-11, 4, -6), G=(22, 2, 2))\nEndFor\nFor(2, Translation, u=(0, 0, 11))\n"
+        "  Draw(HorizontalBar, Cuboid, P=(1, -6, -6), G=(1, 12, 2))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(6, 4, -4), G=(5, 2, 8, 0))"),
     "a seat's ends as bars the back cuts short (stream-25 chair 1169)": (
         "tops_between_flanks_as_one",
         "Draw(Top, Rectangle, P=(-1, 0, 0), G=(1, 7, 9))\n{legs}\nDraw(Back, Cuboid, P=(0, 6, -9), G=(13, 1, 18, 0))",
@@ -1606,6 +1616,23 @@ def test_refit_columns_splits_merged_seat_support_and_base(read):
     far = torch.zeros_like(target)
     far[0, :4, :4, :4] = True
     assert torch.equal(refit_columns(far, wrong), wrong)
+
+
+def test_refit_columns_finds_a_thin_support_inside_a_thicker_base():
+    # held-out chair 49 of stream 33000003 as the budget pair read it: the one-layer
+    # square support written as a third layer of the disc base under it (IoU 0.979:
+    # the disc's rim around the square, the square's corners outside the disc)
+    from img2prog.executor.refine import refit_columns
+
+    rest = ("Draw(Top, Square, P=(-10, -1, 0), G=(5, 8))\n{column}\nFor(2, Translation, u=(0, 0, 12))\n"
+            "  Draw(Sideboard, Cuboid, P=(-5, -2, -8), G=(5, 7, 4))\nEndFor\n"
+            "Draw(Back, Cuboid, P=(-5, 5, -8), G=(18, 2, 16, 2))")
+    label = settle_programs(_text(rest.format(
+        column="Draw(Support, Cuboid, P=(-11, -1, 0), G=(1, 6))\nDraw(Base, Circle, P=(-13, -1, 0), G=(2, 8))")))
+    wrong = _text(rest.format(column="Draw(Base, Circle, P=(-13, -1, 0), G=(3, 8))"))
+    target = execute(label)
+    assert C.COLUMN_REFIT_MIN_IOU <= float(iou_batch(target, execute(wrong))[0]) < 0.98
+    assert torch.equal(settle_programs(refit_columns(target, wrong)), label)
 
 
 MISSED_STAR_CHAIR = """
