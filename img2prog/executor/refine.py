@@ -720,7 +720,9 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     every segment of such a shape next to a wrong voxel, every move of its second end
     point within ``C.LINE_REFIT[0]`` voxels along each axis is scored at once, its block
     drawn alone over the rest of the program, then every move of its first end point
-    within ``C.LINE_REFIT[1]``, ``C.LINE_REFIT[2]`` times; the best is kept when it
+    within ``C.LINE_REFIT[1]``, then of both at once within that (a spoke a voxel off
+    at both ends, where neither move alone raises the IoU: held-out chair 1547 of
+    stream 38000003, budget pair), ``C.LINE_REFIT[2]`` times; the best is kept when it
     raises the IoU with the target.  Only shapes drawn with an IoU of at least
     ``C.LINE_REFIT_MIN_IOU`` are refitted.
 
@@ -747,8 +749,9 @@ def refit_lines(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
         return blocks
     near = _dilate(wrong[b], C.POLISH_REACH)
     keep = (execute(blocks[b, k][:, None], size=N) & near).flatten(1).any(1)
-    grids = [(cols, torch.tensor(list(product(range(-w, w + 1), repeat=3)), device=blocks.device))
-             for cols, w in (((4, 5, 6), C.LINE_REFIT[0]), ((1, 2, 3), C.LINE_REFIT[1]))]
+    grids = [(cols, torch.tensor(list(product(range(-w, w + 1), repeat=len(cols))), device=blocks.device))
+             for cols, w in (((4, 5, 6), C.LINE_REFIT[0]), ((1, 2, 3), C.LINE_REFIT[1]),
+                             ((1, 2, 3, 4, 5, 6), C.LINE_REFIT[1]))]
     for b, k, st in zip(b[keep].tolist(), k[keep].tolist(), st[keep].tolist()):
         rest = blocks[b].clone()
         rest[k] = 0
@@ -1188,6 +1191,61 @@ def refit_loops(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
 
 _SPANNED = frozenset({C.ID_SIDEBOARD, C.ID_HORIZONTAL_BAR, C.ID_VERTICAL_BOARD, C.ID_LOCKER, C.ID_CHAIR_BEAM})
 """The parts :func:`refit_bars_on_beams` may find drawn over a gap."""
+
+
+@torch.no_grad()
+def refit_rear_posts(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Write a chair's rear posts as rear legs under a back as wide as they stand.
+
+    A generator may read a chair's rear legs and the back above them as a pair of tall
+    posts reaching up the back's sides, one voxel thicker than the legs, beside a back
+    narrower by the posts (held-out chairs 913 and 4815 of stream 36000003, 3602 of
+    34000003, 3500 of 22000003, budget pair); no edit of one part splits a post into a
+    leg and a piece of the back.  For a shape drawn with an IoU in
+    [``C.LOOP_REFIT_MIN_IOU``, 1), every pair of leg loops (two copies along a2 each)
+    from one floor, the second taller and behind the first (along +a1), with a plain
+    back starting at the posts' a1: the first pair becomes a 2 x 2 grid whose rear legs
+    end at the posts' far face, the back reaches over the posts' a2 extent, and the
+    posts go; the best is kept when it raises the IoU (polishing then mends what stood
+    against the posts).  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    from img2prog.executor.symbolic import execute
+    from img2prog.metrics.shape import count_true
+
+    N = target.shape[-1]
+    blocks = blocks.clone()
+    head, leg = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
+    pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
+            & (head[..., 4] > 0) & (leg[..., 0] == C.ID_LEG_CUBOID) & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    back = (head[..., 0] == C.ID_BACK) & (leg[..., 0] == C.ID_VACANT)
+    if not bool((pair.sum(1) >= 2).any() and back.any()):
+        return blocks
+    cur, wrong = _near_misses(target, blocks, C.LOOP_REFIT_MIN_IOU)
+    near = wrong.flatten(1).any(1)
+    b, f, p, k = (pair[:, :, None, None] & pair[:, None, :, None] & back[:, None, None, :]
+                  & near[:, None, None, None]).nonzero(as_tuple=True)
+    front, post, bk = leg[b, f], leg[b, p], head[b, k]
+    ok = ((post[:, 1] == front[:, 1]) & (post[:, 1] + post[:, 4] > front[:, 1] + front[:, 4])
+          & (post[:, 2] > front[:, 2]) & (bk[:, 2] == post[:, 2]))
+    b, f, p, k, front, post, bk = (x[ok] for x in (b, f, p, k, front, post, bk))
+    if not len(b):
+        return blocks
+    n = torch.arange(len(b), device=blocks.device)
+    cand = blocks[b].clone()
+    grid = torch.zeros(len(b), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+    grid[:, 0, 0], grid[:, 0, 1] = C.ID_TRANSLATE, 2
+    grid[:, 0, 3] = post[:, 2] + post[:, 5] - front[:, 5] - front[:, 2]  # rear legs end at the posts' far face
+    grid[:, 1], grid[:, 2] = head[b, f], front
+    cand[n, f] = grid
+    lo = torch.minimum(bk[:, 3], post[:, 3])
+    hi = torch.maximum(bk[:, 3] + bk[:, 6], post[:, 3] + head[b, p, 4] + post[:, 6])
+    cand[n, k, 0, 3], cand[n, k, 0, 6] = lo, hi - lo
+    cand = _without(cand, n, p)
+    drawn = execute(cand, size=N)
+    score = count_true(drawn & target[b]) / count_true(drawn | target[b]).clamp(min=1)
+    first = first_best(score, b, cur)
+    won = (first < len(cand)).nonzero(as_tuple=True)[0]
+    blocks[won] = cand[first[won]]
+    return blocks
 
 
 @torch.no_grad()

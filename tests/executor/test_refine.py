@@ -1635,6 +1635,52 @@ def test_refit_columns_finds_a_thin_support_inside_a_thicker_base():
     assert torch.equal(settle_programs(refit_columns(target, wrong)), label)
 
 
+def test_refit_rear_posts_writes_posts_as_rear_legs_under_a_wider_back():
+    # held-out chair 913 of stream 36000003 as the budget pair read it: the rear legs and
+    # the back's sides one pair of tall posts, a voxel thicker than the legs, beside a
+    # back narrower by them
+    from img2prog.executor.refine import polish_programs, refit_rear_posts
+
+    bars = ("For(2, Translation, u=(0, 0, 19))\n  Draw(HorizontalBar, Cuboid, P=(-10, -7, -10), G=(1, {r}, 1))\n"
+            "EndFor\nFor(2, Translation, u=(0, 15, 0))\n  Draw(HorizontalBar, Cuboid, P=(-10, -8, -9), G=(1, 1, 18))\n"
+            "EndFor\n")
+    label = settle_programs(_text(
+        "Draw(Top, Rectangle, P=(-5, 0, 0), G=(2, 8, 10))\nFor(2, Translation, u=(0, 15, 0))\n"
+        "  For(2, Translation, u=(0, 0, 19))\n    Draw(Leg, Cuboid, P=(-12, -8, -10), G=(7, 1, 1))\n  EndFor\nEndFor\n"
+        + bars.format(r=14) + "Draw(Back, Cuboid, P=(-3, 6, -10), G=(15, 2, 20, 0))"))
+    wrong = _text(
+        "Draw(Top, Rectangle, P=(-5, 0, 0), G=(2, 8, 10))\nFor(2, Translation, u=(0, 0, 19))\n"
+        "  Draw(Leg, Cuboid, P=(-12, -8, -10), G=(7, 1, 1))\nEndFor\nFor(2, Translation, u=(0, 0, 19))\n"
+        "  Draw(Leg, Cuboid, P=(-12, 6, -10), G=(24, 2, 1))\nEndFor\n"
+        + bars.format(r=13) + "Draw(Back, Cuboid, P=(-3, 6, -9), G=(15, 2, 18, 0))")
+    target = execute(label)
+    before = float(iou_batch(target, execute(wrong))[0])
+    fit = refit_rear_posts(target, wrong)
+    assert float(iou_batch(target, execute(fit))[0]) > before
+    assert torch.equal(settle_programs(polish_programs(target, fit)), label)
+    # a chair drawn right, and one without a back at the posts, are left alone
+    assert torch.equal(refit_rear_posts(target, label), label)
+    no_back = wrong.clone()
+    no_back[no_back[..., 0] == C.ID_BACK] = 0
+    assert torch.equal(refit_rear_posts(target, no_back), no_back)
+
+
+def test_refit_lines_moves_both_ends_of_a_spoke_at_once():
+    # held-out chair 1547 of stream 38000003 as the budget pair read it: a star's spoke a
+    # voxel off at both ends, neither move alone raising the IoU
+    from img2prog.executor.refine import refit_lines
+
+    chair = ("Draw(Top, Rectangle, P=(-5, -1, 0), G=(2, 8, 10))\nDraw(Support, Cuboid, P=(-11, -1, 0), G=(6, 2))\n"
+             "For(6, Rotation, k=1, axis=a0)\n  Draw(Leg, Line, P={p}, G={g})\nEndFor\n"
+             "For(2, Translation, u=(0, 0, 14))\n  Draw(HorizontalBar, Cuboid, P=(1, -10, -8), G=(1, 15, 2))\nEndFor\n"
+             "Draw(Back, Cuboid, P=(0, 5, -8), G=(13, 2, 16, 4))")
+    label = settle_programs(_text(chair.format(p="(-11, -1, 0)", g="(-11, -7, 6, 1)")))
+    wrong = _text(chair.format(p="(-10, -1, 0)", g="(-12, -7, 6, 1)"))
+    target = execute(label)
+    assert float(iou_batch(target, execute(wrong))[0]) < 1
+    assert torch.equal(settle_programs(refit_lines(target, wrong)), label)
+
+
 MISSED_STAR_CHAIR = """
 Draw(Top, Square, P=(-5, 1, 0), G=(2, 11))
 Draw(Support, Cuboid, P=(-10, 1, 0), G=(5, 2))
