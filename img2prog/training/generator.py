@@ -113,7 +113,9 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
             labelled.append((template, gt, execute(gt, size=N)))
             yield labelled[-1][2].unsqueeze(1)
 
-    # settled in the order decoded: the sorted form is what `infer` returns
+    # settled in the order decoded, then sorted: what `infer` returns, but for rare shapes
+    # where the search after settling goes another way in that order (held-out chair 966
+    # of stream 36000003: right as `infer` returns it, wrong as scored here)
     preds = infer_batches(model, targets(), workers=pool_size(workers, len(starts)), refine=refine, polish=polish, retry=retry,
                           settle=settle, order=False)
     for i, (s, pred) in enumerate(tqdm(zip(starts, preds), total=len(starts), desc="evaluate",
