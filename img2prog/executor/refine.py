@@ -1208,10 +1208,6 @@ def refit_rear_posts(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
     end at the posts' far face, the back reaches over the posts' a2 extent, and the
     posts go; the best is kept when it raises the IoU (polishing then mends what stood
     against the posts).  (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
-    from img2prog.executor.symbolic import execute
-    from img2prog.metrics.shape import count_true
-
-    N = target.shape[-1]
     blocks = blocks.clone()
     head, leg = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
     pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
@@ -1239,13 +1235,7 @@ def refit_rear_posts(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
     lo = torch.minimum(bk[:, 3], post[:, 3])
     hi = torch.maximum(bk[:, 3] + bk[:, 6], post[:, 3] + head[b, p, 4] + post[:, 6])
     cand[n, k, 0, 3], cand[n, k, 0, 6] = lo, hi - lo
-    cand = _without(cand, n, p)
-    drawn = execute(cand, size=N)
-    score = count_true(drawn & target[b]) / count_true(drawn | target[b]).clamp(min=1)
-    first = first_best(score, b, cur)
-    won = (first < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[first[won]]
-    return blocks
+    return _keep_best(target, blocks, _without(cand, n, p), b, cur)
 
 
 @torch.no_grad()
@@ -1271,10 +1261,8 @@ def refit_bars_on_beams(target: torch.Tensor, blocks: torch.Tensor) -> torch.Ten
     """
     from itertools import product
 
-    from img2prog.executor.symbolic import execute, row_bounds
-    from img2prog.metrics.shape import count_true
+    from img2prog.executor.symbolic import row_bounds
 
-    N = target.shape[-1]
     blocks = blocks.clone()
     tok = blocks[..., 0]
     loop = tok[..., 0] == C.ID_TRANSLATE
@@ -1325,13 +1313,7 @@ def refit_bars_on_beams(target: torch.Tensor, blocks: torch.Tensor) -> torch.Ten
         owner.append(b[i][keep])
     if not cands:
         return blocks
-    cand, own = torch.cat(cands), torch.cat(owner)
-    drawn = execute(cand, size=N)
-    score = count_true(drawn & target[own]) / count_true(drawn | target[own]).clamp(min=1)
-    first = first_best(score, own, cur)
-    won = (first < len(cand)).nonzero(as_tuple=True)[0]
-    blocks[won] = cand[first[won]]
-    return blocks
+    return _keep_best(target, blocks, torch.cat(cands), torch.cat(owner), cur)
 
 
 @torch.no_grad()

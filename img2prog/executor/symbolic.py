@@ -345,15 +345,21 @@ def _back_words(rows: np.ndarray, g: dict) -> np.ndarray:
     """(L, 8) tilted backs -> (L, N, N, words) their packed drawings (:func:`_draw_backs`),
     each distinct row's kept (:data:`_KEPT_ROWS` per grid: a search's candidates share
     their backs, and a back costs several times a box)."""
-    cache = _KEPT.setdefault(("back", len(g["x"])), {})
+    return np.stack(_kept(("back", len(g["x"])), rows, lambda r: list(_draw_backs(r, g))))
+
+
+def _kept(kind: tuple, rows: np.ndarray, draw) -> list:
+    """Each row's drawing (``draw(rows)``: one per row, in order), the distinct rows'
+    kept between calls in ``_KEPT[kind]`` (up to :data:`_KEPT_ROWS`; cleared when full)."""
+    cache = _KEPT.setdefault(kind, {})
     keys = [r.tobytes() for r in rows]
     new: dict = {}
     for i, k in enumerate(keys):
         if k not in cache and k not in new:
             new[k] = i
     if new:
-        new = dict(zip(new, _draw_backs(rows[list(new.values())], g)))
-    out = np.stack([new[k] if k in new else cache[k] for k in keys])
+        new = dict(zip(new, draw(rows[list(new.values())])))
+    out = [new[k] if k in new else cache[k] for k in keys]
     if len(cache) + len(new) > _KEPT_ROWS:
         cache.clear()
     if len(new) <= _KEPT_ROWS:
@@ -395,22 +401,11 @@ def _segment_voxel_lists(rows: np.ndarray, N: int) -> list[np.ndarray]:
     candidates share their segments (a star base's spokes in every candidate), and a
     segment costs a few dozen tensor operations where a box costs a few.
     """
-    cache = _KEPT.setdefault(("segment", N), {})
-    keys = [r.tobytes() for r in rows]
-    new: dict = {}
-    for i, k in enumerate(keys):
-        if k not in cache and k not in new:
-            new[k] = i
-    if new:
-        seg, flat = _segment_voxels(torch.from_numpy(rows[list(new.values())]), N, C.GRID_SIZE / N)
-        seg, flat = seg.numpy(), flat.numpy()
-        new = dict(zip(new, np.split(flat, np.cumsum(np.bincount(seg, minlength=len(new)))[:-1])))
-    lists = [new[k] if k in new else cache[k] for k in keys]
-    if len(cache) + len(new) > _KEPT_ROWS:
-        cache.clear()
-    if len(new) <= _KEPT_ROWS:
-        cache.update(new)
-    return lists
+    def draw(new: np.ndarray) -> list[np.ndarray]:
+        seg, flat = _segment_voxels(torch.from_numpy(new), N, C.GRID_SIZE / N)
+        return np.split(flat.numpy(), np.cumsum(np.bincount(seg.numpy(), minlength=len(new)))[:-1])
+
+    return _kept(("segment", N), rows, draw)
 
 
 _KEPT: dict = {}
