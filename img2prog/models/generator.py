@@ -808,7 +808,7 @@ def from_spec(spec: tuple):
 
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
     """The refits of :meth:`ProgramGenerator.infer` (seat columns, tilted backs, missed
-    stars, stars, segments, loops, bars on beams), each
+    stars, stars, segments, loops, bars on beams, rear posts), each
     program they move polished again; only the shapes ``rows`` when given.  Each refit
     keeps a change only where it raises the IoU, so shapes drawn exactly are left out
     from the start (most of a batch: each refit would score them again).
