@@ -2455,6 +2455,52 @@ def backs_between_posts_as_one(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return _keep_first_same(blocks, cand, b, drawn, size=size)
 
 
+@torch.no_grad()
+def rear_legs_up_as_posts(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                          drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a chair's rear legs, the back's two sides and a pair of beams on them as
+    the pair of rear posts they draw: a 2 x 2 grid of leg cuboids (stepping along a1,
+    then a2), a loop of two chair beams with the grid's a2 step standing over its rear
+    legs (their a1, a2 and spans), and a plain untilted back of the rear legs' a1 and
+    depth from the first rear leg's a2 start to the second's end, ending where the
+    beams begin; the grid's rear copies become posts up to the beams' top, the beams
+    go, and the back narrows to between the posts -- kept when the drawing is the same
+    (held-out chairs 4874 of stream 35000003, 1841 and 2889 of 39000003, 1389 of
+    40000003, budget pair).  (B, K, 3, 8) -> same."""
+    if not len(blocks):
+        return blocks.clone()
+    first, second, third = blocks[:, :, 0], blocks[:, :, 1], blocks[:, :, 2]  # (B, K, 8)
+    grid = ((first[..., 0] == C.ID_TRANSLATE) & (first[..., 1] == 2) & (first[..., 2] == 0) & (first[..., 3] > 0)
+            & (first[..., 4] == 0) & (second[..., 0] == C.ID_TRANSLATE) & (second[..., 1] == 2)
+            & (second[..., 2] == 0) & (second[..., 3] == 0) & (second[..., 4] > 0)
+            & (third[..., 0] == C.ID_LEG_CUBOID))
+    beams = ((first[..., 0] == C.ID_TRANSLATE) & (first[..., 1] == 2) & (first[..., 2] == 0) & (first[..., 3] == 0)
+             & (second[..., 0] == C.ID_CHAIR_BEAM) & (third[..., 0] == C.ID_VACANT))
+    back = (first[..., 0] == C.ID_BACK) & (first[..., 7] == 0) & (second[..., 0] == C.ID_VACANT)
+    b, kg, km, kb = (grid[:, :, None, None] & beams[:, None, :, None] & back[:, None, None, :]).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks.clone()
+    leg, d, step = third[b, kg], first[b, kg, 3], second[b, kg, 4]
+    beam, bk = second[b, km], first[b, kb]
+    rear = leg[:, 2] + d
+    ok = ((first[b, km, 4] == step) & (beam[:, 2] == rear) & (beam[:, 3] == leg[:, 3]) & (beam[:, 5] == leg[:, 5])
+          & (beam[:, 6] == leg[:, 6]) & (beam[:, 1] > leg[:, 1] + leg[:, 4]) & (step > leg[:, 6])
+          & (bk[:, 2] == rear) & (bk[:, 5] == leg[:, 5]) & (bk[:, 1] + bk[:, 4] == beam[:, 1])
+          & (bk[:, 3] == leg[:, 3]) & (bk[:, 3] + bk[:, 6] == leg[:, 3] + step + leg[:, 6]))
+    b, kg, km, kb, leg, beam, rear, step = (x[ok] for x in (b, kg, km, kb, leg, beam, rear, step))
+    if not len(b):
+        return blocks.clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand = blocks[b].clone()
+    cand[n, kg] = torch.stack([second[b, kg], leg, torch.zeros_like(leg)], 1)  # the front legs
+    post = leg.clone()
+    post[:, 2], post[:, 4] = rear, beam[:, 1] + beam[:, 4] - leg[:, 1]
+    cand[n, km, 1] = post
+    cand[n, kb, 0, 3] = leg[:, 3] + leg[:, 6]
+    cand[n, kb, 0, 6] = step - leg[:, 6]
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
+
+
 _FLANK_IDS = frozenset(C.CORNER_CUBOIDS | {C.ID_SIDEBOARD})
 """The parts :func:`tops_between_flanks_as_one` takes as a seat's flanks."""
 
@@ -2960,7 +3006,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
     :func:`retract_hidden_pair_ends`, :func:`shrink_hidden_centred`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
-    :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`,
+    :func:`merge_side_by_side_parts`, :func:`backs_between_posts_as_one`, :func:`rear_legs_up_as_posts`,
     :func:`tops_between_flanks_as_one`, :func:`bars_between_beams_as_one`, :func:`seats_under_backs`,
     :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
@@ -2997,6 +3043,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_stacked_parts(b, size=size, drawn=d)
         b = merge_side_by_side_parts(b, size=size, drawn=d)
         b = backs_between_posts_as_one(b, size=size, drawn=d)
+        b = rear_legs_up_as_posts(b, size=size, drawn=d)
         b = tops_between_flanks_as_one(b, size=size, drawn=d)
         b = bars_between_beams_as_one(b, size=size, drawn=d)
         b = seats_under_backs(b, size=size, drawn=d)

@@ -1488,6 +1488,16 @@ SAME_DRAWING = {
         "  Draw(Leg, Cuboid, P=(-11, 4, -6), G=(22, 2, 2))\nEndFor\nFor(2, Translation, u=(0, 0, 11))\n"
         "  Draw(HorizontalBar, Cuboid, P=(1, -6, -6), G=(1, 12, 2))\nEndFor\n"
         "Draw(Back, Cuboid, P=(6, 4, -4), G=(5, 2, 8, 0))"),
+    "rear posts as rear legs, the back's sides and beams on them (stream-40 chair 1389)": (
+        "rear_legs_up_as_posts",
+        "Draw(Top, Square, P=(-2, 0, 0), G=(1, 10))\nFor(2, Translation, u=(0, 0, 19))\n"
+        "  Draw(Leg, Cuboid, P=(-12, -10, -10), G=(10, 2, 1))\nEndFor\nFor(2, Translation, u=(0, 0, 19))\n"
+        "  Draw(Leg, Cuboid, P=(-12, 8, -10), G=(25, 2, 1))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(-1, 8, -9), G=(13, 2, 18, 0))",
+        "Draw(Top, Square, P=(-2, 0, 0), G=(1, 10))\nFor(2, Translation, u=(0, 18, 0))\n"
+        "  For(2, Translation, u=(0, 0, 19))\n    Draw(Leg, Cuboid, P=(-12, -10, -10), G=(10, 2, 1))\n  EndFor\n"
+        "EndFor\nFor(2, Translation, u=(0, 0, 19))\n  Draw(ChairBeam, Cuboid, P=(12, 8, -10), G=(1, 2, 1))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(-1, 8, -10), G=(13, 2, 20, 0))"),
     "a seat's ends as bars the back cuts short (stream-25 chair 1169)": (
         "tops_between_flanks_as_one",
         "Draw(Top, Rectangle, P=(-1, 0, 0), G=(1, 7, 9))\n{legs}\nDraw(Back, Cuboid, P=(0, 6, -9), G=(13, 1, 18, 0))",
