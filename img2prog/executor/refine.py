@@ -1239,6 +1239,41 @@ def refit_rear_posts(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor
 
 
 @torch.no_grad()
+def refit_rear_pairs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
+    """Write a box standing behind a pair of legs, as tall as they are and spanning
+    their a2 extent, as the pair of rear legs it misses: a generator may read a 2 x 2
+    grid's rear pair and the gap between them as one board or bar (held-out chairs 316
+    and 472 of stream 40000003, budget pair).  For a shape drawn with an IoU in
+    [``C.LOOP_REFIT_MIN_IOU``, 1), every leg loop of two copies along a2 and plain box
+    (``_SPANNED``) of the legs' floor, height and depth, behind them (along +a1), from the
+    first leg's a2 start to the second's end: the loop becomes the 2 x 2 grid reaching
+    the box and the box goes; the best is kept when it raises the IoU.
+    (B, N, N, N) bool, (B, K, 3, 8) -> (B, K, 3, 8)."""
+    blocks = blocks.clone()
+    head, leg = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
+    pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
+            & (head[..., 4] > 0) & (leg[..., 0] == C.ID_LEG_CUBOID) & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    box = _id_mask(head[..., 0], C.CORNER_CUBOIDS) & (leg[..., 0] == C.ID_VACANT)
+    if not bool((pair.any(1) & box.any(1)).any()):
+        return blocks
+    cur, wrong = _near_misses(target, blocks, C.LOOP_REFIT_MIN_IOU)
+    b, f, k = (pair[:, :, None] & box[:, None, :] & wrong.flatten(1).any(1)[:, None, None]).nonzero(as_tuple=True)
+    front, bx, step = leg[b, f], head[b, k], head[b, f, 4]
+    ok = ((bx[:, 1] == front[:, 1]) & (bx[:, 4] == front[:, 4]) & (bx[:, 5] == front[:, 5])
+          & (bx[:, 2] > front[:, 2]) & (bx[:, 3] == front[:, 3]) & (bx[:, 6] == step + front[:, 6]))
+    b, f, k, front, bx = (x[ok] for x in (b, f, k, front, bx))
+    if not len(b):
+        return blocks
+    n = torch.arange(len(b), device=blocks.device)
+    cand = blocks[b].clone()
+    grid = torch.zeros(len(b), C.NUM_STEPS, C.ROW_WIDTH, dtype=blocks.dtype, device=blocks.device)
+    grid[:, 0, 0], grid[:, 0, 1], grid[:, 0, 3] = C.ID_TRANSLATE, 2, bx[:, 2] - front[:, 2]
+    grid[:, 1], grid[:, 2] = head[b, f], front
+    cand[n, f] = grid
+    return _keep_best(target, blocks, _without(cand, n, k), b, cur)
+
+
+@torch.no_grad()
 def refit_bars_on_beams(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     """Write a part drawn over a gap as a bar on beams.
 

@@ -808,7 +808,7 @@ def from_spec(spec: tuple):
 
 def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: torch.Tensor | None = None):
     """The refits of :meth:`ProgramGenerator.infer` (seat columns, tilted backs, missed
-    stars, stars, segments, loops, bars on beams, rear posts), each
+    stars, stars, segments, loops, bars on beams, rear posts, rear pairs), each
     program they move polished again; only the shapes ``rows`` when given.  Each refit
     keeps a change only where it raises the IoU, so shapes drawn exactly are left out
     from the start (most of a batch: each refit would score them again).
@@ -827,14 +827,15 @@ def _refit(target: torch.Tensor, blocks: torch.Tensor, *, polish: int, rows: tor
 def _refit_all(target: torch.Tensor, blocks: torch.Tensor, *, polish: int) -> torch.Tensor:
     """:func:`_refit`'s chain on every shape.  (B, N, N, N) bool, (B, K, 3, 8) -> same."""
     from img2prog.executor.refine import (add_missed_stars, polish_programs, refit_backs, refit_bars_on_beams,
-                                          refit_columns, refit_lines, refit_loops, refit_rear_posts,
-                                          refit_spokes, unwrap_single_loops)
+                                          refit_columns, refit_lines, refit_loops, refit_rear_pairs,
+                                          refit_rear_posts, refit_spokes, unwrap_single_loops)
 
     blocks = blocks.clone()
     plain = unwrap_single_loops(blocks)  # a part in loops of one copy is a part the loop refit may wrap
     fit = refit_backs(target, refit_columns(target, plain))
     fit = refit_lines(target, refit_spokes(target, add_missed_stars(target, fit)))
     fit = refit_rear_posts(target, refit_bars_on_beams(target, refit_loops(target, fit)))
+    fit = refit_rear_pairs(target, fit)
     moved = (fit != plain).flatten(1).any(1).nonzero(as_tuple=True)[0]
     if len(moved):
         blocks[moved] = polish_programs(target[moved], fit[moved], rounds=polish)

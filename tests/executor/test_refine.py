@@ -1675,6 +1675,26 @@ def test_refit_rear_posts_writes_posts_as_rear_legs_under_a_wider_back():
     assert torch.equal(refit_rear_posts(target, no_back), no_back)
 
 
+def test_refit_rear_pairs_splits_a_board_into_the_rear_legs():
+    # held-out chair 316 of stream 40000003 as the budget pair read it: a 2 x 2 grid's
+    # rear pair of legs and the gap between them one board
+    from img2prog.executor.refine import refit_rear_pairs
+
+    rest = ("Draw(Top, Circle, P=(-6, -1, 0), G=(3, 6))\n{legs}\nFor(2, Translation, u=(0, 0, 4))\n"
+            "  Draw(HorizontalBar, Cuboid, P=(-12, -4, -3), G=(1, 6, 2))\nEndFor\n"
+            "Draw(Back, Cuboid, P=(-3, 0, -4), G=(16, 3, 8, 4))")
+    label = settle_programs(_text(rest.format(
+        legs="For(2, Translation, u=(0, 5, 0))\n  For(2, Translation, u=(0, 0, 4))\n"
+             "    Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\n  EndFor\nEndFor")))
+    wrong = _text(rest.format(
+        legs="For(2, Translation, u=(0, 0, 4))\n  Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\nEndFor\n"
+             "Draw(HorizontalBar, Cuboid, P=(-11, 1, -3), G=(5, 1, 6))"))
+    target = execute(label)
+    assert float(iou_batch(target, execute(wrong))[0]) < 1
+    assert torch.equal(settle_programs(refit_rear_pairs(target, wrong)), label)
+    assert torch.equal(refit_rear_pairs(target, label), label)  # drawn right: left alone
+
+
 def test_refit_lines_moves_both_ends_of_a_spoke_at_once():
     # held-out chair 1547 of stream 38000003 as the budget pair read it: a star's spoke a
     # voxel off at both ends, neither move alone raising the IoU
