@@ -1628,23 +1628,6 @@ def test_refit_columns_splits_merged_seat_support_and_base(read):
     assert torch.equal(refit_columns(far, wrong), wrong)
 
 
-def test_refit_columns_finds_a_thin_support_inside_a_thicker_base():
-    # held-out chair 49 of stream 33000003 as the budget pair read it: the one-layer
-    # square support written as a third layer of the disc base under it (IoU 0.979:
-    # the disc's rim around the square, the square's corners outside the disc)
-    from img2prog.executor.refine import refit_columns
-
-    rest = ("Draw(Top, Square, P=(-10, -1, 0), G=(5, 8))\n{column}\nFor(2, Translation, u=(0, 0, 12))\n"
-            "  Draw(Sideboard, Cuboid, P=(-5, -2, -8), G=(5, 7, 4))\nEndFor\n"
-            "Draw(Back, Cuboid, P=(-5, 5, -8), G=(18, 2, 16, 2))")
-    label = settle_programs(_text(rest.format(
-        column="Draw(Support, Cuboid, P=(-11, -1, 0), G=(1, 6))\nDraw(Base, Circle, P=(-13, -1, 0), G=(2, 8))")))
-    wrong = _text(rest.format(column="Draw(Base, Circle, P=(-13, -1, 0), G=(3, 8))"))
-    target = execute(label)
-    assert C.COLUMN_REFIT_MIN_IOU <= float(iou_batch(target, execute(wrong))[0]) < 0.98
-    assert torch.equal(settle_programs(refit_columns(target, wrong)), label)
-
-
 def test_refit_rear_posts_writes_posts_as_rear_legs_under_a_wider_back():
     # held-out chair 913 of stream 36000003 as the budget pair read it: the rear legs and
     # the back's sides one pair of tall posts, a voxel thicker than the legs, beside a
@@ -1675,40 +1658,54 @@ def test_refit_rear_posts_writes_posts_as_rear_legs_under_a_wider_back():
     assert torch.equal(refit_rear_posts(target, no_back), no_back)
 
 
-def test_refit_rear_pairs_splits_a_board_into_the_rear_legs():
-    # held-out chair 316 of stream 40000003 as the budget pair read it: a 2 x 2 grid's
-    # rear pair of legs and the gap between them one board
-    from img2prog.executor.refine import refit_rear_pairs
+REFIT_READINGS = {
+    # held-out chair 49 of stream 33000003 as the budget pair read it: the one-layer
+    # square support written as a third layer of the disc base under it (IoU 0.979:
+    # the disc's rim around the square, the square's corners outside the disc)
+    "a thin support inside a thicker base (stream-33 chair 49)": (
+        "refit_columns", C.COLUMN_REFIT_MIN_IOU, 0.98,
+        "Draw(Top, Square, P=(-10, -1, 0), G=(5, 8))\n{x}\nFor(2, Translation, u=(0, 0, 12))\n"
+        "  Draw(Sideboard, Cuboid, P=(-5, -2, -8), G=(5, 7, 4))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(-5, 5, -8), G=(18, 2, 16, 2))",
+        "Draw(Support, Cuboid, P=(-11, -1, 0), G=(1, 6))\nDraw(Base, Circle, P=(-13, -1, 0), G=(2, 8))",
+        "Draw(Base, Circle, P=(-13, -1, 0), G=(3, 8))"),
+    # chair 316 of stream 40000003: a 2 x 2 grid's rear pair of legs and the gap between them one board
+    "a grid's rear pair as one board (stream-40 chair 316)": (
+        "refit_rear_pairs", 0.0, 1.0,
+        "Draw(Top, Circle, P=(-6, -1, 0), G=(3, 6))\n{x}\nFor(2, Translation, u=(0, 0, 4))\n"
+        "  Draw(HorizontalBar, Cuboid, P=(-12, -4, -3), G=(1, 6, 2))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(-3, 0, -4), G=(16, 3, 8, 4))",
+        "For(2, Translation, u=(0, 5, 0))\n  For(2, Translation, u=(0, 0, 4))\n"
+        "    Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\n  EndFor\nEndFor",
+        "For(2, Translation, u=(0, 0, 4))\n  Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\nEndFor\n"
+        "Draw(HorizontalBar, Cuboid, P=(-11, 1, -3), G=(5, 1, 6))"),
+    # chair 1547 of stream 38000003: a star's spoke a voxel off at both ends, neither move
+    # alone raising the IoU
+    "a spoke a voxel off at both ends (stream-38 chair 1547)": (
+        "refit_lines", 0.0, 1.0,
+        "Draw(Top, Rectangle, P=(-5, -1, 0), G=(2, 8, 10))\nDraw(Support, Cuboid, P=(-11, -1, 0), G=(6, 2))\n"
+        "For(6, Rotation, k=1, axis=a0)\n  {x}\nEndFor\n"
+        "For(2, Translation, u=(0, 0, 14))\n  Draw(HorizontalBar, Cuboid, P=(1, -10, -8), G=(1, 15, 2))\nEndFor\n"
+        "Draw(Back, Cuboid, P=(0, 5, -8), G=(13, 2, 16, 4))",
+        "Draw(Leg, Line, P=(-11, -1, 0), G=(-11, -7, 6, 1))",
+        "Draw(Leg, Line, P=(-10, -1, 0), G=(-12, -7, 6, 1))"),
+}
 
-    rest = ("Draw(Top, Circle, P=(-6, -1, 0), G=(3, 6))\n{legs}\nFor(2, Translation, u=(0, 0, 4))\n"
-            "  Draw(HorizontalBar, Cuboid, P=(-12, -4, -3), G=(1, 6, 2))\nEndFor\n"
-            "Draw(Back, Cuboid, P=(-3, 0, -4), G=(16, 3, 8, 4))")
-    label = settle_programs(_text(rest.format(
-        legs="For(2, Translation, u=(0, 5, 0))\n  For(2, Translation, u=(0, 0, 4))\n"
-             "    Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\n  EndFor\nEndFor")))
-    wrong = _text(rest.format(
-        legs="For(2, Translation, u=(0, 0, 4))\n  Draw(Leg, Cuboid, P=(-11, -4, -3), G=(5, 1, 2))\nEndFor\n"
-             "Draw(HorizontalBar, Cuboid, P=(-11, 1, -3), G=(5, 1, 6))"))
+
+@pytest.mark.parametrize("case", sorted(REFIT_READINGS))
+def test_refits_write_held_out_readings_as_their_label(case):
+    """A held-out shape as the budget pair read it: drawn with an IoU in [least, below),
+    the refit turns the reading into the label, and leaves the label alone."""
+    import img2prog.executor.refine as R
+
+    rule, least, below, program, truth, read = REFIT_READINGS[case]
+    label = settle_programs(_text(program.format(x=truth)))
+    wrong = _text(program.format(x=read))
     target = execute(label)
-    assert float(iou_batch(target, execute(wrong))[0]) < 1
-    assert torch.equal(settle_programs(refit_rear_pairs(target, wrong)), label)
-    assert torch.equal(refit_rear_pairs(target, label), label)  # drawn right: left alone
-
-
-def test_refit_lines_moves_both_ends_of_a_spoke_at_once():
-    # held-out chair 1547 of stream 38000003 as the budget pair read it: a star's spoke a
-    # voxel off at both ends, neither move alone raising the IoU
-    from img2prog.executor.refine import refit_lines
-
-    chair = ("Draw(Top, Rectangle, P=(-5, -1, 0), G=(2, 8, 10))\nDraw(Support, Cuboid, P=(-11, -1, 0), G=(6, 2))\n"
-             "For(6, Rotation, k=1, axis=a0)\n  Draw(Leg, Line, P={p}, G={g})\nEndFor\n"
-             "For(2, Translation, u=(0, 0, 14))\n  Draw(HorizontalBar, Cuboid, P=(1, -10, -8), G=(1, 15, 2))\nEndFor\n"
-             "Draw(Back, Cuboid, P=(0, 5, -8), G=(13, 2, 16, 4))")
-    label = settle_programs(_text(chair.format(p="(-11, -1, 0)", g="(-11, -7, 6, 1)")))
-    wrong = _text(chair.format(p="(-10, -1, 0)", g="(-12, -7, 6, 1)"))
-    target = execute(label)
-    assert float(iou_batch(target, execute(wrong))[0]) < 1
-    assert torch.equal(settle_programs(refit_lines(target, wrong)), label)
+    assert least <= float(iou_batch(target, execute(wrong))[0]) < below
+    refit = getattr(R, rule)
+    assert torch.equal(settle_programs(refit(target, wrong)), label)
+    assert torch.equal(refit(target, label), label)
 
 
 MISSED_STAR_CHAIR = """
