@@ -11,10 +11,27 @@ def _dtype(device="cpu", **kw):
         return lin(torch.ones(2, 4)).dtype
 
 
-def test_cpu_follows_onednn(monkeypatch):
+def test_cpu_needs_native_bf16(monkeypatch):
     monkeypatch.delenv(ENV, raising=False)
-    assert bf16_fast("cpu") == bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    assert _dtype() == (torch.bfloat16 if bf16_fast("cpu") else torch.float32)
+    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    assert bf16_fast("cpu") == native
+    assert _dtype() == (torch.bfloat16 if native else torch.float32)
+
+
+@pytest.mark.parametrize("bf16, amx, fast", [(False, False, False), (True, False, True), (False, True, True)])
+def test_cpu_flags(monkeypatch, bf16, amx, fast):
+    # Plain AVX-512 passes oneDNN's bf16 test but runs bf16 slower than fp32: not fast.
+    from img2prog.core import precision
+
+    monkeypatch.delenv(ENV, raising=False)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    precision._device_bf16.cache_clear()
+    try:
+        assert bf16_fast("cpu") is fast
+    finally:
+        precision._device_bf16.cache_clear()
 
 
 @pytest.mark.parametrize("value, dtype", [("1", torch.bfloat16), ("0", torch.float32)])

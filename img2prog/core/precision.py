@@ -1,11 +1,14 @@
 """bf16 autocast where the hardware runs it fast, fp32 elsewhere.
 
-On CPUs oneDNN has fast bf16 kernels from AVX-512 on (native with AVX512-BF16 or AMX);
-on an AVX2 CPU bf16 convolutions fall back to slow reference code.  Measured on an
-AVX2 AMD EPYC (torch 2.13, one thread, ``img2prog bench train-generator|train-executor``):
-a training step takes 14.0 s (generator) and 15.1 s (executor) in bf16 autocast, 0.84 s
-and 0.94 s in fp32.  So every network of the project asks :func:`autocast` instead of
-opening a bf16 autocast itself.  ``IMG2PROG_BF16=1`` / ``=0`` forces the choice (for comparisons).
+On CPUs bf16 is fast only where the hardware computes in it (AVX512-BF16 or AMX).
+oneDNN runs bf16 on any AVX-512 CPU (``torch.ops.mkldnn._is_mkldnn_bf16_supported``),
+but there by converting to fp32 and back, and on AVX2 in slow reference code.  Measured
+(torch 2.13, one thread, ``img2prog bench train-generator|train-executor``), a training
+step in bf16 autocast against fp32: on an AVX2 AMD EPYC 14.0 s against 0.84 s
+(generator) and 15.1 s against 0.94 s (executor); on an AVX-512 Intel Xeon without
+AVX512-BF16 (Skylake, 2.0 GHz) 1.83 s against 1.07 s and 2.95 s against 1.36 s.  So
+every network of the project asks :func:`autocast` instead of opening a bf16 autocast
+itself.  ``IMG2PROG_BF16=1`` / ``=0`` forces the choice (for comparisons).
 """
 from __future__ import annotations
 
@@ -24,9 +27,12 @@ def _device_bf16(kind: str) -> bool:
     if kind == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     if kind == "cpu":
-        try:  # oneDNN's own test: AVX-512 (BW, VL, DQ) or better
-            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-        except (AttributeError, RuntimeError):
+        # Native bf16 arithmetic only: oneDNN's own test also passes plain AVX-512.
+        cpu = torch.cpu
+        tests = [getattr(cpu, n, None) for n in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+        try:
+            return any(bool(t()) for t in tests if t is not None)
+        except RuntimeError:
             return False
     return False
 
