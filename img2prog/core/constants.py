@@ -118,6 +118,12 @@ LOOP_REFIT: tuple[int, int] = (5, 26)
 the copies spanning up to 26 voxels along one axis (318 wraps per part)."""
 LOOP_REFIT_MIN_IOU: float = 0.9
 """Parts are wrapped in loops only in shapes drawn at least this well (a copy missed)."""
+PHASE_GRAD_MAX_CHANNELS: int = 16
+"""The input gradient of a 3^3 stride-2 convolution is computed by parity classes
+(:func:`img2prog.models.generator.strided_conv3d_input_grad`) for up to this many input
+channels; above, oneDNN's own is faster (measured on one AVX-512 thread, 165 blocks:
+8 -> 16 channels at 16^3 29-45 against 85-89 ms, 16 -> 32 at 8^3 13 against 23, 16 -> 32
+at 16^3 163 against 180, 32 -> 64 at 8^3 49-51 against 33)."""
 POOL_MIN_BATCHES: int = 4
 """``--workers 0`` spreads inference over worker processes only from this many batches
 on: starting the workers costs about 1.5 s, two batches of 64 template shapes' work

@@ -52,6 +52,97 @@ class GeneratorConfig:
         return cls(**d)
 
 
+# For the gradient of a 3^3 stride-2 convolution with respect to its input, each input
+# voxel's parity along an axis decides which kernel taps reach it: an even one (2m) is
+# reached by tap 1 from output m, an odd one (2m + 1) by tap 2 from output m and tap 0
+# from output m + 1.  _PHASE_TAPS[parity][t] is the tap that output m + t contributes
+# through (-1: none).
+_PHASE_TAPS = ((1, -1), (2, 0))
+
+
+@functools.lru_cache(maxsize=None)
+def _phase_index() -> torch.Tensor:
+    """(8 parities, 8 offsets) -> the flat 3^3 kernel tap each uses, 27 where none."""
+    import itertools
+
+    idx = torch.full((8, 8), 27, dtype=torch.long)
+    for p, par in enumerate(itertools.product((0, 1), repeat=3)):
+        for t, off in enumerate(itertools.product((0, 1), repeat=3)):
+            k = [_PHASE_TAPS[a][b] for a, b in zip(par, off)]
+            if min(k) >= 0:
+                idx[p, t] = (k[0] * 3 + k[1]) * 3 + k[2]
+    return idx
+
+
+def strided_conv3d_input_grad(grad: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """The gradient with respect to its input of ``F.conv3d(x, weight, stride=2,
+    padding=1)`` (3^3 kernel, ``x`` of even sides ``2n``) for the output gradient
+    ``grad`` (B, C_out, n, n, n): (B, C_in, 2n, 2n, 2n), channels_last_3d.
+
+    Computed as one forward convolution: a 2^3 kernel over ``grad`` padded by one at the
+    far end gives each input parity's sum of taps as its own group of channels, which
+    are then interleaved.  Measured on one CPU thread (B 165, 8 -> 16 channels, 16^3
+    input): 29-45 ms against 85-146 for oneDNN's backward-data; it does 8/3.375 times
+    the multiplications (a parity's absent taps are zeros), so wide layers gain nothing
+    (``C.PHASE_GRAD_MAX_CHANNELS``).
+    """
+    B, co, n = grad.shape[0], grad.shape[1], grad.shape[2]
+    ci = weight.shape[1]
+    taps = torch.cat([weight.flatten(2), weight.new_zeros(co, ci, 1)], 2)[:, :, _phase_index().to(weight.device)]
+    v = taps.permute(2, 1, 0, 3).reshape(8 * ci, co, 2, 2, 2).contiguous(memory_format=torch.channels_last_3d)
+    z = F.conv3d(F.pad(grad, (0, 1, 0, 1, 0, 1)), v)  # (B, 8 * ci, n, n, n): parity-major channels
+    z = z.permute(0, 2, 3, 4, 1).reshape(B, n, n, n, 2, 2, 2, ci).permute(0, 1, 4, 2, 5, 3, 6, 7)
+    return z.reshape(B, 2 * n, 2 * n, 2 * n, ci).permute(0, 4, 1, 2, 3)
+
+
+class _StridedConv3d(torch.autograd.Function):
+    """``F.conv3d(x, w, b, stride=2, padding=1)`` with the input gradient of
+    :func:`strided_conv3d_input_grad`."""
+
+    @staticmethod
+    def forward(ctx, x, w, b):
+        ctx.save_for_backward(x, w)
+        ctx.bias = b is not None
+        return F.conv3d(x, w, b, 2, 1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, w = ctx.saved_tensors
+        gx = strided_conv3d_input_grad(grad, w) if ctx.needs_input_grad[0] else None
+        gw = torch.nn.grad.conv3d_weight(x, w.shape, grad, 2, 1) if ctx.needs_input_grad[1] else None
+        gb = grad.sum((0, 2, 3, 4)) if ctx.bias and ctx.needs_input_grad[2] else None
+        return gx, gw, gb
+
+
+def strided_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """``F.conv3d(x, weight, bias, stride=2, padding=1)`` for a 3^3 ``weight``, the same
+    function and gradients, with a faster input gradient on the CPU in fp32: there
+    oneDNN's backward-data of this convolution costs 7-10x its forward (measured, one
+    AVX-512 thread, 8 -> 16 channels at 16^3: 85-146 against 14-15 ms; the narrow
+    generator's training step spends a fifth of its time there),
+    :func:`strided_conv3d_input_grad` 2-3x less, up to ``C.PHASE_GRAD_MAX_CHANNELS``
+    input channels.  Elsewhere (a GPU, autocast, odd sides, wider layers, no
+    gradient) the plain convolution."""
+    fast = (x.device.type == "cpu" and x.dtype == weight.dtype and x.dtype in (torch.float32, torch.float64)
+            and torch.is_grad_enabled() and x.requires_grad and weight.shape[2:] == (3, 3, 3)
+            and weight.shape[1] <= C.PHASE_GRAD_MAX_CHANNELS
+            and not torch.is_autocast_enabled("cpu") and all(d % 2 == 0 for d in x.shape[2:]))
+    if not fast:
+        return F.conv3d(x, weight, bias, 2, 1)
+    return _StridedConv3d.apply(x, weight, bias)
+
+
+class StridedConv3d(nn.Conv3d):
+    """``nn.Conv3d(cin, cout, 3, 2, 1)`` through :func:`strided_conv3d` (the same
+    parameters and state_dict keys)."""
+
+    def __init__(self, cin: int, cout: int):
+        super().__init__(cin, cout, 3, 2, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return strided_conv3d(x, self.weight, self.bias)
+
+
 class CoordConv3d(nn.Conv3d):
     """A convolution over ``(B, C, n, n, n)`` joined by 3 coordinate channels (each
     axis from -1 to 1; the last 3 input channels of the weight).  A convolution is
@@ -71,7 +162,11 @@ class CoordConv3d(nn.Conv3d):
             raise ShapeError(f"CoordConv3d: expected (B, {self.in_channels - 3}, {tuple(self.coords.shape[2:])}), "
                              f"got {tuple(x.shape)}")
         w = self.weight
-        out = F.conv3d(x, w[:, :c].contiguous(memory_format=cl), self.bias, self.stride, self.padding)
+        main = w[:, :c].contiguous(memory_format=cl)
+        if self.kernel_size == (3, 3, 3) and self.stride == (2, 2, 2) and self.padding == (1, 1, 1):
+            out = strided_conv3d(x, main, self.bias)
+        else:
+            out = F.conv3d(x, main, self.bias, self.stride, self.padding)
         return out + F.conv3d(self.coords.to(x.dtype), w[:, c:], None, self.stride, self.padding)
 
 
@@ -97,7 +192,7 @@ class VoxelEncoder(nn.Module):
         self.stem = nn.Sequential(nn.Conv3d(cin, c1, 4, 2, 1), nn.BatchNorm3d(c1), nn.ReLU(inplace=True))
         self.body = nn.Sequential(
             CoordConv3d(c1, c2, 3, 2, 1, size=grid // 2), nn.BatchNorm3d(c2), nn.ReLU(inplace=True),
-            nn.Conv3d(c2, c3, 3, 2, 1), nn.BatchNorm3d(c3), nn.ReLU(inplace=True),
+            StridedConv3d(c2, c3), nn.BatchNorm3d(c3), nn.ReLU(inplace=True),
             WholeConv3d(c3, feature, grid // 8), nn.ReLU(inplace=True),
         )
 

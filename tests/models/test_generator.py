@@ -264,6 +264,68 @@ def test_encoder_head_layers_equal_the_convolutions_they_stand_for(B):
         whole(torch.zeros(1, 6, 4, 4, 2, dtype=torch.float64))
 
 
+def _slow_input_grad(grad, weight):
+    # slow reference: every output voxel o sends W[k]^T grad[o] to input voxel 2 o + k - 1
+    B, co, n = grad.shape[:3]
+    out = grad.new_zeros(B, weight.shape[1], 2 * n + 2, 2 * n + 2, 2 * n + 2)  # one voxel of padding each side
+    for kd in range(3):
+        for kh in range(3):
+            for kw in range(3):
+                part = torch.einsum("bodhw,oi->bidhw", grad, weight[:, :, kd, kh, kw])
+                out[:, :, kd:kd + 2 * n:2, kh:kh + 2 * n:2, kw:kw + 2 * n:2] += part
+    return out[:, :, 1:-1, 1:-1, 1:-1]
+
+
+@pytest.mark.parametrize("B, cin, cout, n", [(1, 1, 1, 1), (3, 2, 5, 2), (2, 8, 16, 4)])
+def test_strided_conv_input_grad_by_parity(B, cin, cout, n):
+    from img2prog.models.generator import strided_conv3d_input_grad
+
+    torch.manual_seed(0)
+    grad = torch.randn(B, cout, n, n, n, dtype=torch.float64)
+    w = torch.randn(cout, cin, 3, 3, 3, dtype=torch.float64)
+    got = strided_conv3d_input_grad(grad, w)
+    assert got.shape == (B, cin, 2 * n, 2 * n, 2 * n)
+    torch.testing.assert_close(got, _slow_input_grad(grad, w), rtol=0, atol=1e-12)
+    # and it is what autograd gives the convolution
+    x = torch.zeros(B, cin, 2 * n, 2 * n, 2 * n, dtype=torch.float64, requires_grad=True)
+    torch.nn.functional.conv3d(x, w, None, 2, 1).backward(grad)
+    torch.testing.assert_close(got, x.grad, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("B", [1, 3])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_strided_conv_equals_the_convolution_with_its_gradients(B, channels_last):
+    from img2prog.models.generator import StridedConv3d, strided_conv3d
+
+    torch.manual_seed(0)
+    conv = StridedConv3d(4, 6).double()
+    x = torch.randn(B, 4, 8, 8, 8, dtype=torch.float64)
+    x = x.contiguous(memory_format=torch.channels_last_3d) if channels_last else x
+    x.requires_grad_(True)
+    y = conv(x)
+    assert type(y.grad_fn).__name__ == "_StridedConv3dBackward"  # the parity gradient is the one used
+    ref = torch.nn.functional.conv3d(x, conv.weight, conv.bias, 2, 1)
+    torch.testing.assert_close(y, ref, rtol=0, atol=0)
+    g = torch.randn_like(y)
+    got = torch.autograd.grad(y, (x, conv.weight, conv.bias), g)
+    want = torch.autograd.grad(ref, (x, conv.weight, conv.bias), g)
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-11)
+    small = torch.randn(1, 2, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(3, 2, 3, 3, 3, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(strided_conv3d, (small, w, b))
+    assert torch.autograd.gradcheck(lambda a, v: strided_conv3d(a, v), (small, w))  # no bias
+    # the plain convolution where the parity gradient is not used: odd sides, wide layers, no gradient
+    odd = torch.randn(1, 2, 5, 5, 5, dtype=torch.float64, requires_grad=True)
+    assert type(strided_conv3d(odd, w).grad_fn).__name__ == "ConvolutionBackward0"
+    wide = torch.randn(3, C.PHASE_GRAD_MAX_CHANNELS + 1, 3, 3, 3, dtype=torch.float64)
+    assert type(strided_conv3d(torch.randn(1, wide.shape[1], 4, 4, 4, dtype=torch.float64, requires_grad=True),
+                               wide).grad_fn).__name__ == "ConvolutionBackward0"
+    with torch.no_grad():
+        torch.testing.assert_close(conv(x), ref, rtol=0, atol=0)
+
+
 def test_folded_encoder_is_the_encoder_in_eval_mode():
     # slow reference: the encoder itself with its norms in eval mode (running statistics)
     torch.manual_seed(0)
