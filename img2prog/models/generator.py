@@ -81,10 +81,8 @@ def strided_conv3d_input_grad(grad: torch.Tensor, weight: torch.Tensor) -> torch
 
     Computed as one forward convolution: a 2^3 kernel over ``grad`` padded by one at the
     far end gives each input parity's sum of taps as its own group of channels, which
-    are then interleaved.  Measured on one CPU thread (B 165, 8 -> 16 channels, 16^3
-    input): 29-45 ms against 85-146 for oneDNN's backward-data; it does 8/3.375 times
-    the multiplications (a parity's absent taps are zeros), so wide layers gain nothing
-    (``C.PHASE_GRAD_MAX_CHANNELS``).
+    are then interleaved.  It does 8/3.375 times the multiplications (a parity's absent
+    taps are zeros), so only narrow layers gain (``C.PHASE_GRAD_MAX_CHANNELS``).
     """
     B, co, n = grad.shape[0], grad.shape[1], grad.shape[2]
     ci = weight.shape[1]
@@ -116,13 +114,12 @@ class _StridedConv3d(torch.autograd.Function):
 
 def strided_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """``F.conv3d(x, weight, bias, stride=2, padding=1)`` for a 3^3 ``weight``, the same
-    function and gradients, with a faster input gradient on the CPU in fp32: there
-    oneDNN's backward-data of this convolution costs 7-10x its forward (measured, one
-    AVX-512 thread, 8 -> 16 channels at 16^3: 85-146 against 14-15 ms; the narrow
-    generator's training step spends a fifth of its time there),
+    function and gradients, with a faster input gradient on the CPU outside autocast:
+    there oneDNN's backward-data of this convolution costs 6-10x its forward (the
+    narrow generator's training step spent a fifth of its time there), and
     :func:`strided_conv3d_input_grad` 2-3x less, up to ``C.PHASE_GRAD_MAX_CHANNELS``
-    input channels.  Elsewhere (a GPU, autocast, odd sides, wider layers, no
-    gradient) the plain convolution."""
+    input channels (measurements there).  Elsewhere (a GPU, autocast, odd sides,
+    wider layers, no gradient) the plain convolution."""
     fast = (x.device.type == "cpu" and x.dtype == weight.dtype and x.dtype in (torch.float32, torch.float64)
             and torch.is_grad_enabled() and x.requires_grad and weight.shape[2:] == (3, 3, 3)
             and weight.shape[1] <= C.PHASE_GRAD_MAX_CHANNELS
