@@ -85,6 +85,11 @@ def test_build_save_load_round_trip(tmp_path):
     assert set(again.categories) == set(prior.categories)
 
 
+def test_building_in_processes_gives_the_same_prior():
+    one = build_prior(6, seed=5, chunk=4)
+    assert build_prior(6, seed=5, chunk=4, workers=2).to_json() == one.to_json()
+
+
 def test_bad_prior_files_give_one_line_errors(tmp_path):
     missing = tmp_path / "none.json"
     with pytest.raises(Img2ProgError, match="no template prior"):

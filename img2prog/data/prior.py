@@ -161,24 +161,46 @@ class TemplatePrior:
         return cls({c: KindRanges.from_json(p) for c, p in d["categories"].items()}, dict(d.get("meta", {})))
 
 
-def build_prior(count: int, *, seed: int, chunk: int = 2000, progress: bool = False) -> TemplatePrior:
+def build_prior(count: int, *, seed: int, chunk: int = 2000, progress: bool = False,
+                workers: int = 1) -> TemplatePrior:
     """The prior of ``count`` canonical labels of every category (drawn under ``seed``,
-    in chunks: settling holds a chunk's drawings in memory)."""
-    from img2prog.data.programs import sample_blocks
+    in chunks: settling holds a chunk's drawings in memory).  With ``workers`` > 1 the
+    categories are shared out among that many processes (``spawn``): the same prior."""
     from img2prog.data.sampling import CATEGORIES
 
     from tqdm import tqdm
 
+    jobs = [(ci, cat, count, seed, chunk) for ci, cat in enumerate(CATEGORIES)]
+    bar = tqdm(total=len(jobs), desc="template prior", unit="category", disable=not progress)
     parts = {}
-    bar = tqdm(total=count * len(CATEGORIES), desc="template prior", unit="prog", disable=not progress)
-    for ci, cat in enumerate(CATEGORIES):
-        for s in range(0, count, chunk):
-            labels, _ = sample_blocks({cat: 1.0}, min(chunk, count - s), [seed, ci, s])
-            part = KindRanges.from_labels(labels)
-            parts[cat] = part if cat not in parts else parts[cat].merged(part)
-            bar.update(len(labels))
+    if workers > 1:
+        import multiprocessing as mp
+
+        # the chairs take longest: started first
+        order = sorted(jobs, key=lambda j: j[1] != "chair")
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            for cat, part in pool.imap_unordered(_category_ranges, order):
+                parts[cat] = part
+                bar.update(1)
+    else:
+        for job in jobs:
+            cat, parts[cat] = _category_ranges(job)
+            bar.update(1)
     bar.close()
-    return TemplatePrior(parts, {"count_per_category": count, "seed": seed})
+    return TemplatePrior({cat: parts[cat] for cat in CATEGORIES}, {"count_per_category": count, "seed": seed})
+
+
+def _category_ranges(job) -> tuple[str, KindRanges]:
+    """One category's :class:`KindRanges` over its ``count`` labels, chunk by chunk."""
+    from img2prog.data.programs import sample_blocks
+
+    ci, cat, count, seed, chunk = job
+    part = None
+    for s in range(0, count, chunk):
+        labels, _ = sample_blocks({cat: 1.0}, min(chunk, count - s), [seed, ci, s])
+        got = KindRanges.from_labels(labels)
+        part = got if part is None else part.merged(got)
+    return cat, part
 
 
 def save_prior(prior: TemplatePrior, path: str | Path) -> None:

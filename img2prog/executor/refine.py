@@ -1389,6 +1389,47 @@ def raise_hidden_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
 
 
 @torch.no_grad()
+def raise_tilted_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
+                         drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Raise a tilted back's hidden bottom along its slope, keeping the drawing: a back
+    begun inside the seat it stands on starts on it.
+
+    :func:`raise_hidden_bottoms` moves one layer at a time, which re-rounds a tilted
+    back's per-layer shift ``rint(g * k / t)``; ``d`` layers off the bottom with
+    ``g * d / t`` whole keep every other layer where it was: ``h + d``, ``s1 + g*d/t``,
+    ``t - d``, ``g - g*d/t`` (the same slope).  The largest such ``d`` that keeps the
+    drawing is taken, so backs on one slope that differ in hidden layers only settle
+    alike.  (B, K, 3, 8) -> same."""
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    D = torch.arange(C.ARG_MAX - C.ARG_MIN, 0, -1, device=dev)  # every d, the largest first
+
+    def propose(sub: torch.Tensor):
+        rows = sub.reshape(len(sub), -1, C.ROW_WIDTH)
+        t, g = rows[..., 4], rows[..., 7]
+        b, r = ((rows[..., 0] == C.ID_BACK) & (g != 0) & (t > 1)).nonzero(as_tuple=True)
+        if not len(b):
+            return None
+        tb, gb = t[b, r][:, None], g[b, r][:, None]  # (n, 1)
+        ok = (D < tb) & (gb * D % tb == 0)  # (n, |D|)
+        i, j = ok.nonzero(as_tuple=True)  # row-major: per back, the largest d first
+        if not len(i):
+            return None
+        d, step = D[j], gb[i, 0] * D[j] // tb[i, 0]
+        cand = sub[b[i]].clone().view(len(i), -1, C.ROW_WIDTH)
+        n = torch.arange(len(i), device=dev)
+        row = cand[n, r[i]]
+        row[:, 1] += d
+        row[:, 2] += step
+        row[:, 4] -= d
+        row[:, 7] -= step
+        cand[n, r[i]] = row
+        return cand.view(-1, K, C.NUM_STEPS, C.ROW_WIDTH), b[i]
+
+    return _until_none_same(blocks, propose, size=size, drawn=drawn, rounds=rounds)
+
+
+@torch.no_grad()
 def retract_hidden_ends(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, rounds: int = C.SETTLE_ROUNDS,
                         drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Pull in the side faces of parts that run hidden into other parts, keeping the
@@ -3037,7 +3078,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     inference ends with, so that programs drawing the same voxels compare equal where
     no input could tell them apart.  :func:`drop_hidden_blocks`, :func:`straighten_steps`,
     :func:`grid_diagonal_copies`,
-    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`,
+    :func:`lower_hidden_tops`, :func:`raise_hidden_bottoms`, :func:`raise_tilted_bottoms`,
     :func:`square_hidden_rectangles`, :func:`seats_beside_arm_panels`, :func:`retract_hidden_ends`,
     :func:`retract_hidden_pair_ends`, :func:`shrink_hidden_centred`,
     :func:`lower_shared_faces`, :func:`merge_stacked_parts`,
@@ -3067,6 +3108,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = grid_diagonal_copies(b, size=size, drawn=d)
         b = lower_hidden_tops(b, size=size, drawn=d)
         b = raise_hidden_bottoms(b, size=size, drawn=d)
+        b = raise_tilted_bottoms(b, size=size, drawn=d)
         # after bottoms rise: panels starting inside a seat stand on it, and a seat's
         # sides are square only where what stands beside it hides them
         b = square_hidden_rectangles(b, size=size, drawn=d)

@@ -159,3 +159,28 @@ def test_sampling_speed():
     out = sample_programs("chair", 2000, seed=0)
     dt = time.perf_counter() - t0
     print(f"\nsample_programs('chair', 2000, seed=0): {len(out) / dt:.0f} samples/s ({dt:.2f} s)")
+
+
+def _segment_bbox_slow(a):
+    """Every voxel of the box around the segment tested, one by one."""
+    p, q, r = np.array(a[:3]) + C.CENTER, np.array(a[3:6]) + C.CENTER, abs(a[6])
+    d, hits = q - p, []
+    for v in np.ndindex(*(np.maximum(p, q) - np.minimum(p, q) + 2 * r + 1)):
+        x = np.minimum(p, q) - r + np.array(v) - p
+        c, t, dd = np.cross(x, d), int(x @ d), int(d @ d)
+        if (dd == 0 and x @ x <= r * r) or (dd and c @ c <= r * r * dd and 0 <= t <= dd):
+            hits.append(x + p)
+    if not hits:
+        return None
+    hits = np.array(hits)
+    return tuple(int(v) for v in hits.min(0)), tuple(int(v) + 1 for v in hits.max(0))
+
+
+def test_segment_boxes_match_a_voxel_by_voxel_reference():
+    from img2prog.data.templates._parts import _line_bbox
+
+    rng = np.random.default_rng(3)
+    for _ in range(60):  # reaching past the grid too: boxes are not clamped
+        a = [int(v) for v in rng.integers(-20, 24, 6)] + [int(rng.integers(-2, 3))]
+        assert _line_bbox(a) == _segment_bbox_slow(a), a
+    assert _line_bbox([3, 1, 2, 3, 1, 2, 1]) == ((18, 16, 17), (21, 19, 20))  # a point: the ball about it

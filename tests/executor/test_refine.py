@@ -6,7 +6,8 @@ from img2prog.core import constants as C
 from img2prog.executor import execute
 from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, merge_touching_copies, refit_lines, refit_loops, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
                                       lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
-                                      merge_stacked_parts, polish_programs, raise_hidden_bottoms, refine_blocks,
+                                      merge_stacked_parts, polish_programs, raise_hidden_bottoms, raise_tilted_bottoms,
+                                      refine_blocks,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
@@ -333,6 +334,26 @@ def test_support_feet_hidden_in_a_base_are_raised():
         deep = one(seat, [C.ID_SIDEBOARD, h, 0, -8, 3 - h, 7, 2, 0])
         assert torch.equal(execute(deep), execute(panel))
         assert torch.equal(raise_hidden_bottoms(deep), panel)
+
+
+def test_tilted_back_bottoms_hidden_in_the_seat_rise_along_their_slope():
+    seat = [C.ID_TOP_SQUARE, -2, -1, 0, 4, 11, 0, 0]  # a0 [14, 18)
+    back = [C.ID_BACK, 2, 8, -11, 9, 2, 22, 3]  # from a0 18, a1 shift rint(k / 3)
+    truth = one(seat, back)
+    deep = one(seat, [C.ID_BACK, -1, 7, -11, 12, 2, 22, 4])  # the same slope from a0 15, in the seat
+    assert torch.equal(execute(deep), execute(truth))
+    assert torch.equal(raise_hidden_bottoms(deep), deep)  # a layer at a time re-rounds every shift
+    assert torch.equal(raise_tilted_bottoms(deep), truth)
+    assert torch.equal(settle_programs(deep), settle_programs(truth))
+    assert torch.equal(settle_programs(truth), sort_blocks(truth))
+    # a bottom in sight stays; so does one whose slope has no whole step (g d / t) to rise by
+    alone = one([C.ID_BACK, -1, 7, -11, 12, 2, 22, 4])
+    assert torch.equal(raise_tilted_bottoms(alone), alone)
+    odd = one(seat, [C.ID_BACK, -1, 7, -11, 12, 2, 22, 5])
+    assert torch.equal(raise_tilted_bottoms(odd), odd)
+    # on a 16^3 grid too, batched with a program it leaves alone
+    both = torch.cat([deep, alone])
+    assert torch.equal(raise_tilted_bottoms(both, size=16)[1:], alone)
 
 
 def test_bar_ends_hidden_in_other_parts_are_pulled_back():

@@ -7,6 +7,7 @@ rejects ``np.int64``).
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -208,28 +209,32 @@ def row_bbox(row) -> tuple[tuple[int, int, int], tuple[int, int, int]] | None:
 def _line_bbox(a):
     """Bounding box of the voxels whose centre lies within r of the segment's line and
     projects onto the segment (integer arithmetic: the executor's set on 32^3)."""
-    p = np.array(a[0:3], dtype=np.int64) + O
-    q = np.array(a[3:6], dtype=np.int64) + O
-    r = abs(a[6])
-    lo, hi = np.minimum(p, q) - r, np.maximum(p, q) + r
-    ax = [np.arange(lo[i], hi[i] + 1) - p[i] for i in range(3)]
-    X, Y, Z = np.meshgrid(*ax, indexing="ij")
-    d = q - p
+    return _segment_bbox(*(int(v) for v in a[:7]))
+
+
+@functools.lru_cache(maxsize=1 << 14)
+def _segment_bbox(p0, p1, p2, q0, q1, q2, r):
+    # Per axis, the first and last slab holding a voxel of the set.  Broadcast over the
+    # box's axes (no meshgrid copies), cached: templates draw the same legs again and
+    # again, and this is most of a training batch's template sampling.
+    p = np.array((p0, p1, p2), dtype=np.int64) + O
+    d = np.array((q0 - p0, q1 - p1, q2 - p2), dtype=np.int64)
+    r = abs(r)
+    lo, hi = np.minimum(p, p + d) - r, np.maximum(p, p + d) + r
+    X, Y, Z = (np.arange(lo[i], hi[i] + 1) - p[i] for i in range(3))
+    X, Y, Z = X[:, None, None], Y[None, :, None], Z[None, None, :]
     dd = int(d @ d)
     if dd == 0:
         on = X * X + Y * Y + Z * Z <= r * r
     else:
         proj = X * d[0] + Y * d[1] + Z * d[2]
-        cx = Y * d[2] - Z * d[1]
-        cy = Z * d[0] - X * d[2]
-        cz = X * d[1] - Y * d[0]
+        cx, cy, cz = Y * d[2] - Z * d[1], Z * d[0] - X * d[2], X * d[1] - Y * d[0]
         on = (cx * cx + cy * cy + cz * cz <= r * r * dd) & (proj >= 0) & (proj <= dd)
-    idx = np.nonzero(on)
-    if len(idx[0]) == 0:
+    spans = [np.flatnonzero(on.any(axis=tuple(j for j in range(3) if j != i))) for i in range(3)]
+    if not len(spans[0]):
         return None
-    lo_v = tuple(int(lo[i] + idx[i].min()) for i in range(3))
-    hi_v = tuple(int(lo[i] + idx[i].max() + 1) for i in range(3))
-    return lo_v, hi_v
+    return (tuple(int(lo[i] + spans[i][0]) for i in range(3)),
+            tuple(int(lo[i] + spans[i][-1] + 1) for i in range(3)))
 
 
 def bbox(program: Program) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
