@@ -2068,6 +2068,48 @@ def give_corners_to_a2_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
 
 
 @torch.no_grad()
+def split_bar_chains_at_legs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                             drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Where a bar along a2 runs between the two copies of a looped pair of bars of its
+    cross-section (a table's H-stretcher: the middle bar and the two end pieces between
+    the legs), the chain draws the same wherever the bar meets the pieces; templates
+    give the pieces the a2 width of the legs they join.  So each piece takes the a2
+    width ``w`` of a corner part starting along a2 where the pair does (``r2 = w``, the
+    pair's step less by the change), the bar between them what is left
+    (``s2 + d, r2 - 2 d``); kept when the drawing is the same.  (B, K, 3, 8) -> same."""
+    B, K = blocks.shape[:2]
+    dev = blocks.device
+    head, body = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
+    pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
+            & (head[..., 4] > 0) & _id_mask(body[..., 0], C.CORNER_CUBOIDS) & (blocks[:, :, 2, 0] == C.ID_VACANT))
+    single = _id_mask(head[..., 0], C.CORNER_CUBOIDS)  # a draw alone: rows 1 and 2 vacant
+    same = (body[:, :, None][..., [1, 2, 4, 5]] == head[:, None][..., [1, 2, 4, 5]]).all(-1)  # (B, p, c)
+    touch = (head[:, None, :, 3] == (body[..., 3] + body[..., 6])[:, :, None])
+    touch &= (head[..., 3] + head[..., 6])[:, None, :] == (body[..., 3] + head[..., 4])[:, :, None]
+    b, p, c = (pair[:, :, None] & single[:, None, :] & same & touch).nonzero(as_tuple=True)
+    if not len(b):
+        return blocks
+    rows = blocks.view(B, -1, C.ROW_WIDTH)
+    corner = _id_mask(rows[..., 0], C.CORNER_CUBOIDS)  # (B, R)
+    owner = torch.arange(rows.shape[1], device=dev) // C.NUM_STEPS
+    s2 = body[b, p, 3]
+    near = corner[b] & (rows[b, :, 3] == s2[:, None]) & (owner != p[:, None]) & (owner != c[:, None])
+    d = rows[b, :, 6] - body[b, p, 6][:, None]  # (n, R): the piece's change to width w
+    near &= (d != 0) & (head[b, c, 6][:, None] - 2 * d >= 1)
+    n, r = near.nonzero(as_tuple=True)
+    if not len(n):
+        return blocks
+    b, p, c, d = b[n], p[n], c[n], d[n, r]
+    cand = blocks[b].clone()
+    i = torch.arange(len(b), device=dev)
+    cand[i, p, 1, 6] += d
+    cand[i, p, 0, 4] -= d
+    cand[i, c, 0, 3] += d
+    cand[i, c, 0, 6] -= 2 * d
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
+
+
+@torch.no_grad()
 def stand_legs_on_bars(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                        drawn: torch.Tensor | None = None) -> torch.Tensor:
     """Write a leg that reaches down through the end of a bar as the leg standing on
@@ -3086,6 +3128,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
     :func:`tops_between_flanks_as_one`, :func:`bars_between_beams_as_one`, :func:`seats_under_backs`,
     :func:`merge_looped_boxes`,
     :func:`merge_touching_copies`, :func:`nest_shifted_copies`, :func:`give_corners_to_a2_bars`,
+    :func:`split_bar_chains_at_legs`,
     :func:`stand_legs_on_bars`, :func:`grid_rear_posts`, :func:`square_discs`,
     :func:`order_column_roles`, :func:`thin_supports_as_bases`, :func:`seats_under_backs_as_tops`,
     :func:`long_beams_as_bars`, :func:`thick_bars_as_sideboards`, :func:`trim_hidden_copies`,
@@ -3128,6 +3171,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         b = merge_touching_copies(b, size=size, drawn=d)
         b = nest_shifted_copies(b, size=size, drawn=d)
         b = give_corners_to_a2_bars(b, size=size, drawn=d)
+        b = split_bar_chains_at_legs(b, size=size, drawn=d)
         b = stand_legs_on_bars(b, size=size, drawn=d)
         b = grid_rear_posts(b, size=size, drawn=d)
         b = square_discs(b, size=size, drawn=d)

@@ -7,7 +7,7 @@ from img2prog.executor import execute
 from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, merge_touching_copies, refit_lines, refit_loops, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
                                       lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
                                       merge_stacked_parts, polish_programs, raise_hidden_bottoms, raise_tilted_bottoms,
-                                      refine_blocks,
+                                      refine_blocks, split_bar_chains_at_legs,
                                       refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
                                       sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
                                       trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
@@ -354,6 +354,30 @@ def test_tilted_back_bottoms_hidden_in_the_seat_rise_along_their_slope():
     # on a 16^3 grid too, batched with a program it leaves alone
     both = torch.cat([deep, alone])
     assert torch.equal(raise_tilted_bottoms(both, size=16)[1:], alone)
+
+
+def test_h_stretcher_pieces_take_the_width_of_the_legs_they_join():
+    def table(bar, pieces, step):
+        b = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+        b[0, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, 8, 0, 0, 1, 4, 10, 0])
+        b[0, 1] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 4, 0, 0, 0, 0], [C.ID_TRANSLATE, 2, 0, 0, 14, 0, 0, 0],
+                                [C.ID_LEG_CUBOID, -9, -3, -8, 17, 2, 2, 0]])  # legs a2 [-8, -6) and [6, 8)
+        b[0, 2, 0] = torch.tensor([C.ID_HORIZONTAL_BAR, -3, -1, *bar[:1], 2, 2, *bar[1:], 0])
+        b[0, 3, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, step, 0, 0, 0],
+                                    [C.ID_HORIZONTAL_BAR, -3, -1, -8, 2, 2, pieces, 0]])
+        return b
+
+    truth = table((-6, 12), 2, 14)  # pieces as wide as the legs, the bar between them
+    for bar, pieces, step in (((-7, 14), 1, 15), ((-5, 10), 3, 13)):
+        moved = table(bar, pieces, step)
+        assert torch.equal(execute(moved), execute(truth))
+        assert torch.equal(split_bar_chains_at_legs(moved), truth)
+        assert torch.equal(settle_programs(moved), settle_programs(truth))
+    assert torch.equal(split_bar_chains_at_legs(truth), truth)
+    assert torch.equal(settle_programs(truth), sort_blocks(truth))
+    # a bar that does not meet the pieces is left alone
+    apart = table((-5, 10), 1, 15)
+    assert torch.equal(split_bar_chains_at_legs(apart), apart)
 
 
 def test_bar_ends_hidden_in_other_parts_are_pulled_back():
