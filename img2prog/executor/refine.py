@@ -1400,7 +1400,7 @@ def raise_tilted_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
     ``t - d``, ``g - g*d/t`` (the same slope).  The largest such ``d`` that keeps the
     drawing is taken, so backs on one slope that differ in hidden layers only settle
     alike.  (B, K, 3, 8) -> same."""
-    B, K = blocks.shape[:2]
+    K = blocks.shape[1]
     dev = blocks.device
     D = torch.arange(C.ARG_MAX - C.ARG_MIN, 0, -1, device=dev)  # every d, the largest first
 
@@ -2082,7 +2082,7 @@ def split_bar_chains_at_legs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     head, body = blocks[:, :, 0], blocks[:, :, 1]  # (B, K, 8)
     pair = ((head[..., 0] == C.ID_TRANSLATE) & (head[..., 1] == 2) & (head[..., 2] == 0) & (head[..., 3] == 0)
             & (head[..., 4] > 0) & _id_mask(body[..., 0], C.CORNER_CUBOIDS) & (blocks[:, :, 2, 0] == C.ID_VACANT))
-    single = _id_mask(head[..., 0], C.CORNER_CUBOIDS)  # a draw alone: rows 1 and 2 vacant
+    single = _id_mask(head[..., 0], C.CORNER_CUBOIDS)  # a draw heads only a block of its own
     same = (body[:, :, None][..., [1, 2, 4, 5]] == head[:, None][..., [1, 2, 4, 5]]).all(-1)  # (B, p, c)
     touch = (head[:, None, :, 3] == (body[..., 3] + body[..., 6])[:, :, None])
     touch &= (head[..., 3] + head[..., 6])[:, None, :] == (body[..., 3] + head[..., 4])[:, :, None]
