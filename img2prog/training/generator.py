@@ -16,6 +16,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.core.precision import autocast
+from img2prog.data.blocks import DEFAULT_MIX
 from img2prog.models.generator import GeneratorConfig, ProgramGenerator, live_blocks, teacher_canvases
 from img2prog.training.config import TrainConfig
 
@@ -44,6 +45,11 @@ PRESETS = {
     # half the encoder's channels: a training step costs about 0.6x the default's
     # (`img2prog bench train-generator --preset narrow`), for CPU-hour-bound runs
     "narrow": GeneratorTrainConfig(model=GeneratorConfig(channels=(8, 16, 32))),
+    # the 2 CPU-hour recipe (two of these, seeds 0 and 1, make a pair): the narrow network on
+    # the two categories the evaluation scores only, in the default mix's chair:table ratio,
+    # so its 4,800 steps show about as many chairs and tables as 7,000 steps of the full mix
+    "budget": GeneratorTrainConfig(model=GeneratorConfig(channels=(8, 16, 32)), steps=4800, lr=3e-3,
+                                   categories={"chair": DEFAULT_MIX["chair"], "table": DEFAULT_MIX["table"]}),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                  steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
