@@ -39,16 +39,18 @@ class GeneratorTrainConfig(TrainConfig):
             raise Img2ProgError(f"labels: expected 'raw' or 'canonical', got {self.labels!r}")
 
 
+_NARROW = GeneratorConfig(channels=(8, 16, 32))  # half the default encoder's channels
+
 PRESETS = {
     "default": GeneratorTrainConfig(),
     "canonical": GeneratorTrainConfig(labels="canonical"),
     # half the encoder's channels: a training step costs about 0.6x the default's
     # (`img2prog bench train-generator --preset narrow`), for CPU-hour-bound runs
-    "narrow": GeneratorTrainConfig(model=GeneratorConfig(channels=(8, 16, 32))),
+    "narrow": GeneratorTrainConfig(model=_NARROW),
     # the 2 CPU-hour recipe (two of these, seeds 0 and 1, make a pair): the narrow network on
     # the two categories the evaluation scores only, in the default mix's chair:table ratio,
     # so its 4,800 steps show about as many chairs and tables as 7,000 steps of the full mix
-    "budget": GeneratorTrainConfig(model=GeneratorConfig(channels=(8, 16, 32)), steps=4800, lr=3e-3,
+    "budget": GeneratorTrainConfig(model=_NARROW, steps=4800, lr=3e-3,
                                    categories={"chair": DEFAULT_MIX["chair"], "table": DEFAULT_MIX["table"]}),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
