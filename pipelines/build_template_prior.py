@@ -6,8 +6,8 @@ Samples ``--count`` canonical labels of every category and stores, per category,
 argument ranges of each kind of block and the block-kind multisets of whole programs
 (:mod:`img2prog.data.prior`).  Inference uses it to choose among programs that draw
 their input exactly.  ``--workers`` shares the categories out among processes (the
-same prior).  The shipped one: 27 CPU-minutes on a 2-core Intel Xeon (hand-run in two
-processes, the chairs in one: 21 minutes).
+same prior).  The shipped one: 26 minutes on a 2-core Intel Xeon in two processes, the
+chairs in one (earlier builds: 27 CPU-minutes, 21 minutes in two processes).
 """
 import argparse
 import sys

@@ -413,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "the 2.5D sketch estimator or the voxel head")
     t.add_argument("what", choices=["generator", "executor", "sketch", "voxel"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
-    t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow, budget)")
+    t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow, budget, budget-chairs)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--steps", type=int)
     t.add_argument("--batch", type=int)

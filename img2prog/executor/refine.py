@@ -1466,15 +1466,30 @@ _FACE_SIZE = {"top": 4, "bottom": 4, "a1_start": 5, "a1_end": 5, "a2_start": 6, 
 @torch.no_grad()
 def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
                              drawn: torch.Tensor | None = None) -> torch.Tensor:
-    """Write a centred rectangle whose longer sides other parts hide as the square of
-    its shorter radius (:data:`C.SQUARE_OF_RECTANGLE`), keeping the drawing: a club
-    chair's seat reaching into the arm panels that run up beside it is the square seat
-    between them.  (B, K, 3, 8) -> same."""
+    """Write a centred rectangle as a square (:data:`C.SQUARE_OF_RECTANGLE`) where other
+    parts hide the difference, keeping the drawing: as the square of its shorter radius
+    where they hide its shorter sides' ends (a club chair's seat reaching into the arm
+    panels that run up beside it is the square seat between them), else as the square of
+    its longer radius where they hide the strips that square adds (a seat stopping short
+    inside the side boards is the square seat running into them).  (B, K, 3, 8) -> same."""
+    from img2prog.executor.symbolic import execute
+
     def shorter(rows: torch.Tensor) -> None:
         rows[:, 5] = torch.minimum(rows[:, 5], rows[:, 6])
         rows[:, 6] = 0
 
-    return _rewrite_kept(blocks, C.SQUARE_OF_RECTANGLE, shorter, size=size, drawn=drawn)
+    def longer(rows: torch.Tensor) -> None:
+        rows[:, 5] = torch.maximum(rows[:, 5], rows[:, 6])
+        rows[:, 6] = 0
+
+    if not _id_mask(blocks[..., 0], C.SQUARE_OF_RECTANGLE).any():
+        return blocks.clone()
+    drawn = execute(blocks, size=size, packed=True) if drawn is None else drawn
+    out = _rewrite_kept(blocks, C.SQUARE_OF_RECTANGLE, shorter, size=size, drawn=drawn)
+    left = (out == blocks).flatten(1).all(1).nonzero(as_tuple=True)[0]  # no shorter square kept the drawing
+    if len(left):
+        out[left] = _rewrite_kept(out[left], C.SQUARE_OF_RECTANGLE, longer, size=size, drawn=drawn[left])
+    return out
 
 
 def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn,

@@ -52,6 +52,9 @@ PRESETS = {
     # so its 4,800 steps show about as many chairs and tables as 7,000 steps of the full mix
     "budget": GeneratorTrainConfig(model=_NARROW, steps=4800, lr=3e-3,
                                    categories={"chair": DEFAULT_MIX["chair"], "table": DEFAULT_MIX["table"]}),
+    # its variant with chairs a little more often (most wrong programs are chairs') and 5,200
+    # steps: tried as a pair, it did as well, not better, at 1.81 CPU-hours (README)
+    "budget-chairs": GeneratorTrainConfig(model=_NARROW, steps=5200, lr=3e-3, categories={"chair": 0.6, "table": 0.4}),
     # for tests and smoke runs: a 16^3 grid, a tiny network, a few steps
     "tiny": GeneratorTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                  steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),

@@ -615,6 +615,26 @@ def test_rectangles_with_hidden_long_sides_are_written_as_squares():
     assert torch.equal(square_hidden_rectangles(alone), alone)  # its sides seen: it stays
 
 
+def test_rectangles_stopping_short_inside_side_boards_are_written_as_squares():
+    # a seat 9 x 8 whose a2 ends stop inside the side boards: the 9 x 9 square draws the
+    # same (the strips it adds lie in the boards), the 8 x 8 one does not (its a1 ends are seen)
+    boards = torch.zeros(1, 10, 3, 8, dtype=torch.long)
+    boards[0, 1, :2] = torch.tensor([[C.ID_TRANSLATE, 2, 0, 0, 19, 0, 0, 0], [C.ID_SIDEBOARD, -12, -1, -11, 13, 9, 3, 0]])
+    seat = boards.clone()
+    seat[0, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, -7, -1, 0, 3, 9, 8, 0])
+    square = boards.clone()
+    square[0, 0, 0] = torch.tensor([C.ID_TOP_SQUARE, -7, -1, 0, 3, 9, 0, 0])
+    small = square.clone()
+    small[0, 0, 0, 5] = 8
+    assert torch.equal(execute(seat), execute(square)) and not torch.equal(execute(seat), execute(small))
+    assert torch.equal(square_hidden_rectangles(seat), square) and torch.equal(settle_programs(seat), sort_blocks(square))
+    both = torch.cat([seat, square])  # per shape: one already square is left as it is
+    assert torch.equal(square_hidden_rectangles(both), torch.cat([square, square]))
+    alone = seat.clone()
+    alone[0, 1] = 0
+    assert torch.equal(square_hidden_rectangles(alone), alone)  # its ends seen: it stays
+
+
 def test_loops_of_one_copy_or_a_zero_step_are_unwrapped():
     body = [C.ID_CHAIR_BEAM, -2, -10, -10, 4, 2, 2, 0]
     loop = [C.ID_TRANSLATE, 2, 0, 0, 18, 0, 0, 0]

@@ -136,17 +136,21 @@ def test_training_batches_carry_the_chosen_labels(labels):
         GeneratorTrainConfig(labels="sorted")
 
 
-def test_budget_preset_trains_on_what_the_evaluation_scores():
+@pytest.mark.parametrize("preset", ["budget", "budget-chairs"])
+def test_budget_preset_trains_on_what_the_evaluation_scores(preset):
     import inspect
 
     from img2prog.data.blocks import DEFAULT_MIX
     from img2prog.training.generator import evaluate_generator
 
-    cfg = PRESETS["budget"]
+    cfg = PRESETS[preset]
     scored = inspect.signature(evaluate_generator).parameters["categories"].default
     assert set(cfg.categories) == set(scored)
-    # the default mix's ratio between them, so its steps show as many chairs per table
-    assert cfg.categories["chair"] / cfg.categories["table"] == pytest.approx(DEFAULT_MIX["chair"] / DEFAULT_MIX["table"])
+    # chairs at least as often per table as the default mix has them (the budget: that ratio)
+    ratio = cfg.categories["chair"] / cfg.categories["table"]
+    assert ratio >= DEFAULT_MIX["chair"] / DEFAULT_MIX["table"] - 1e-12
+    if preset == "budget":
+        assert ratio == pytest.approx(DEFAULT_MIX["chair"] / DEFAULT_MIX["table"])
     _, names = sample_blocks(cfg.categories, 200, [cfg.seed, 0, 0])
     assert set(names) == set(scored)
     assert cfg.model == PRESETS["narrow"].model
