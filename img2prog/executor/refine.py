@@ -1474,14 +1474,13 @@ def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     inside the side boards is the square seat running into them).  (B, K, 3, 8) -> same."""
     from img2prog.executor.symbolic import execute
 
-    def shorter(rows: torch.Tensor) -> None:
-        rows[:, 5] = torch.minimum(rows[:, 5], rows[:, 6])
-        rows[:, 6] = 0
+    def square_of(pick):  # an edit: the square of the radius ``pick`` (min or max) takes
+        def edit(rows: torch.Tensor) -> None:
+            rows[:, 5] = pick(rows[:, 5], rows[:, 6])
+            rows[:, 6] = 0
+        return edit
 
-    def longer(rows: torch.Tensor) -> None:
-        rows[:, 5] = torch.maximum(rows[:, 5], rows[:, 6])
-        rows[:, 6] = 0
-
+    shorter, longer = square_of(torch.minimum), square_of(torch.maximum)
     if not _id_mask(blocks[..., 0], C.SQUARE_OF_RECTANGLE).any():
         return blocks.clone()
     drawn = execute(blocks, size=size, packed=True) if drawn is None else drawn
