@@ -246,7 +246,7 @@ def test_shipped_generator_evaluation_reports_both_orders():
     from img2prog.training.generator import evaluate_generator
 
     res = evaluate_generator(load_generator(), count=16, refine=6, polish=8, retry=4)
-    assert set(res) == {"all", "table", "chair"} and res["all"]["shapes"] == 16
+    assert set(res) == {"all", "table", "chair", "wrong"} and res["all"]["shapes"] == 16
     for key in ("exact", "exact_in_order", "voxel_exact", "token_accuracy", "iou", "labels_settled"):
         assert 0.0 <= res["all"][key] <= 1.0, key
     assert res["all"]["exact"] >= 0.9 and res["all"]["voxel_exact"] >= res["all"]["exact"]
@@ -421,6 +421,26 @@ def test_evaluate_generator_resumes_a_killed_run(tmp_path, tiny_weights, monkeyp
         evaluate_generator(model, progress_file=tmp_path / "cut", resume=True, **kw)
 
 
+def test_evaluate_generator_lists_the_shapes_it_got_wrong(tiny_weights):
+    import img2prog.inference as inf
+    from img2prog.data.programs import sample_blocks
+    from img2prog.dsl.encoding import from_blocks
+    from img2prog.dsl.text import format_program, parse_program
+    from img2prog.training.generator import evaluate_generator
+
+    res = evaluate_generator(inf.load_generator(tiny_weights), count=12, batch=4, seed=7)
+    wrong, n = res["wrong"], res["all"]["shapes"]
+    assert len(wrong) == round((1 - res["all"]["exact"]) * n) > 0  # a 2-step network misses most shapes
+    assert sum(not w["voxel_exact"] for w in wrong) == round((1 - res["all"]["voxel_exact"]) * n)
+    labels, cats = sample_blocks({"table": 1.0, "chair": 1.0}, n, 7)  # the settled labels, as scored
+    assert [w["index"] for w in wrong] == sorted({w["index"] for w in wrong})
+    for w in wrong:
+        assert w["category"] == cats[w["index"]] and 0.0 <= w["iou"] <= 1.0
+        assert w["label"] == format_program(from_blocks(labels[w["index"]]))
+        assert w["program"] != w["label"]
+        parse_program(w["program"])
+
+
 def test_evaluate_cli_resume(tmp_path, tiny_weights):
     base = [sys.executable, "-m", "img2prog.cli.main", "evaluate"]
     out = tmp_path / "r.json"
@@ -430,5 +450,8 @@ def test_evaluate_cli_resume(tmp_path, tiny_weights):
                                                       "running counts are kept beside it", r.stderr
     r = subprocess.run(gen + ["--json", str(out), "--resume"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and out.is_file() and not (tmp_path / "r.json.progress").exists(), r.stderr
+    printed, kept = json.loads(r.stdout), json.loads(out.read_text())
+    assert printed["wrong"] == len(kept["wrong"]) == round((1 - kept["all"]["exact"]) * 4)  # the list in the file only
+    assert {k: v for k, v in printed.items() if k != "wrong"} == {k: v for k, v in kept.items() if k != "wrong"}
     r = subprocess.run(base + ["executor", "--resume"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--resume is an option of `evaluate generator`" in r.stderr, r.stderr

@@ -183,12 +183,12 @@ def cmd_evaluate(a) -> int:
         model = load_neural_executor(a.weights, device=dev)
         res = evaluate_executor(model, count=a.count or 30000, seed=a.seed, device=dev)
     res = {"weights": str(a.weights or "shipped"), "seed": a.seed, **res}
-    text = json.dumps(res, indent=1)
-    print(text)
+    wrong = res.pop("wrong", None)  # generator: the misses, programs and all, go to --json only
+    print(json.dumps({**res, **({} if wrong is None else {"wrong": len(wrong)})}, indent=1))
     if a.json:
         from img2prog.io.atomic import atomic_write_text
 
-        atomic_write_text(a.json, text + "\n")
+        atomic_write_text(a.json, json.dumps({**res, **({} if wrong is None else {"wrong": wrong})}, indent=1) + "\n")
         if a.what == "generator":
             _progress_path(a.json).unlink(missing_ok=True)  # the result is written: nothing to resume
     return 0
@@ -392,8 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     _second_options(ev, "generator: ")
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")
     ev.add_argument("--seed", type=int, default=C.EVAL_SEED, help="held-out stream (training never uses it)")
-    ev.add_argument("--json", type=Path, help="also write the result here (generator: the running counts go to "
-                    "PATH.progress until it is written)")
+    ev.add_argument("--json", type=Path, help="also write the result here (generator: with each shape not exactly "
+                    "right, its stream index, category, IoU and both programs, under \"wrong\"; the running counts "
+                    "go to PATH.progress until it is written)")
     ev.add_argument("--resume", action="store_true",
                     help="generator: continue a killed evaluation from PATH.progress of its --json PATH "
                          "(the same weights, stream and search)")

@@ -92,6 +92,8 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     from tqdm import tqdm
 
     from img2prog.data.programs import sample_blocks
+    from img2prog.dsl.encoding import from_blocks
+    from img2prog.dsl.text import format_program
     from img2prog.executor.refine import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.inference import infer_batches, pool_size
@@ -105,6 +107,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     raw, cats = sample_blocks({c: 1.0 for c in categories}, count, seed, settle=False)
     keys = ("n", "exact", "exact_in_order", "voxel_exact", "tok_ok", "tok_n", "iou", "relabelled")
     stats = {c: dict.fromkeys(keys, 0) for c in ["all", *categories]}
+    wrong: list[dict] = []  # the shapes not exactly right, in stream order
     run_key, done = None, 0  # batches counted
     if progress_file is not None:
         from img2prog.inference import model_digest
@@ -113,7 +116,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                    "polish": polish, "retry": retry, "settle": settle, "grid": N}
         run_key = model_digest(model, hashlib.sha256(json.dumps(options, sort_keys=True).encode()))
         if resume:
-            stats, done = _resumed_counts(Path(progress_file), run_key, stats) or (stats, 0)
+            stats, wrong, done = _resumed_counts(Path(progress_file), run_key, stats) or (stats, wrong, 0)
     starts = range(done * batch, count, batch)
     labelled = []  # (template, label, target) per batch, made ahead of the inference that needs them
 
@@ -156,9 +159,13 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                 st["tok_n"] += int(tok_n[i])
                 st["iou"] += float(ious[i])
                 st["relabelled"] += int(relabelled[i])
+            if not exact[i]:
+                wrong.append({"index": s + i, "category": cat, "voxel_exact": bool(same[i]), "iou": float(ious[i]),
+                              "program": format_program(from_blocks(pred[i].cpu().numpy())),
+                              "label": format_program(from_blocks(gt[i].cpu().numpy()))})
         done += 1
         if progress_file is not None:
-            write_progress(progress_file, run_key, batches=done, stats=stats)
+            write_progress(progress_file, run_key, batches=done, stats=stats, wrong=wrong)
     model.train(was)
     out = {}
     for key, st in stats.items():
@@ -167,22 +174,23 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
                     "voxel_exact": st["voxel_exact"] / n,
                     "token_accuracy": st["tok_ok"] / max(st["tok_n"], 1), "iou": st["iou"] / n,
                     "labels_settled": st["relabelled"] / n}
+    out["wrong"] = wrong
     return out
 
 
 def _resumed_counts(path: Path, key: str, empty: dict):
-    """(counts, batches done) that a killed ``evaluate_generator`` left in ``path`` under
-    the hash ``key``; None when there is no such file."""
+    """(counts, shapes not right, batches done) that a killed ``evaluate_generator`` left
+    in ``path`` under the hash ``key``; None when there is no such file."""
     from img2prog.io.progress import read_progress
 
     def valid(state):
         stats = state["stats"]
-        return isinstance(state["batches"], int) and stats.keys() == empty.keys() and all(
-            v.keys() == empty[c].keys() for c, v in stats.items())
+        return isinstance(state["batches"], int) and isinstance(state.get("wrong"), list) and (
+            stats.keys() == empty.keys() and all(v.keys() == empty[c].keys() for c, v in stats.items()))
 
     state = read_progress(path, key, command="img2prog evaluate generator", valid=valid,
                           differs="an evaluation of other weights, stream or search options")
-    return None if state is None else (state["stats"], state["batches"])
+    return None if state is None else (state["stats"], state["wrong"], state["batches"])
 
 
 class _GeneratorTask:
@@ -214,6 +222,7 @@ class _GeneratorTask:
         # the network alone: no search against the input; its program is put in the
         # canonical form the labels have (settling never looks at the input)
         m = evaluate_generator(self.model, count=self.cfg.eval_count, seed=self.cfg.eval_seed, device=self.dev)
+        m.pop("wrong")  # the log keeps the figures; the misses of a network in training are most shapes
         return m, m["all"]["exact"] + m["all"]["iou"]
 
     def line(self, m):
