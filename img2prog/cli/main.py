@@ -184,11 +184,11 @@ def cmd_evaluate(a) -> int:
         res = evaluate_executor(model, count=a.count or 30000, seed=a.seed, device=dev)
     res = {"weights": str(a.weights or "shipped"), "seed": a.seed, **res}
     wrong = res.pop("wrong", None)  # generator: the misses, programs and all, go to --json only
-    print(json.dumps({**res, **({} if wrong is None else {"wrong": len(wrong)})}, indent=1))
+    print(json.dumps(res if wrong is None else {**res, "wrong": len(wrong)}, indent=1))
     if a.json:
         from img2prog.io.atomic import atomic_write_text
 
-        atomic_write_text(a.json, json.dumps({**res, **({} if wrong is None else {"wrong": wrong})}, indent=1) + "\n")
+        atomic_write_text(a.json, json.dumps(res if wrong is None else {**res, "wrong": wrong}, indent=1) + "\n")
         if a.what == "generator":
             _progress_path(a.json).unlink(missing_ok=True)  # the result is written: nothing to resume
     return 0
