@@ -1491,6 +1491,35 @@ def square_hidden_rectangles(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
     return out
 
 
+def widen_tops_on_supports(blocks: torch.Tensor, *, size: int = C.GRID_SIZE,
+                           drawn: torch.Tensor | None = None) -> torch.Tensor:
+    """Write a square top standing on a square support whose footprint holds it as the
+    square of the support's footprint, where other parts hide the ring that adds,
+    keeping the drawing (a seat one voxel narrower than the support under it, off centre,
+    whose missing ring the side boards and back draw: the seat the templates write as one
+    top down to the floor of the support, which settling's merge of stacked parts then
+    takes).  Plain draws only, not loops' copies.  (B, K, 3, 8) -> same."""
+    heads = blocks[:, :, 0]  # (B, K, 8): a plain draw's row, or a loop's head
+    top = heads[..., 0] == C.ID_TOP_SQUARE
+    sup = heads[..., 0] == C.ID_SUPPORT_CUBOID
+    if not (top.any(1) & sup.any(1)).any():
+        return blocks.clone()
+    b, t, u = (top[:, :, None] & sup[:, None, :]).nonzero(as_tuple=True)
+    T, S = heads[b, t], heads[b, u]
+    on = T[:, 1] == S[:, 1] + S[:, 4]  # the top's bottom face on the support's top face
+    inside = ((T[:, 2:4] - S[:, 2:4]).abs() + T[:, 5:6] <= S[:, 5:6]).all(1)
+    wider = (T[:, 5] < S[:, 5]) | (T[:, 2:4] != S[:, 2:4]).any(1)
+    keep = on & inside & wider
+    if not keep.any():
+        return blocks.clone()
+    b, t, S = b[keep], t[keep], S[keep]
+    cand = blocks[b].clone()
+    n = torch.arange(len(b), device=blocks.device)
+    cand[n, t, 0, 2:4] = S[:, 2:4]
+    cand[n, t, 0, 5] = S[:, 5]
+    return _keep_first_same(blocks, cand, b, drawn, size=size)
+
+
 def _rewrite_kept(blocks: torch.Tensor, ids: dict, edit, *, size: int, drawn,
                   where: torch.Tensor | None = None) -> torch.Tensor:
     """Rows of an ID in ``ids`` (and, given, where the (B, K * 3) mask ``where`` is set)
@@ -3169,6 +3198,7 @@ def settle_programs(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, order: boo
         # after bottoms rise: panels starting inside a seat stand on it, and a seat's
         # sides are square only where what stands beside it hides them
         b = square_hidden_rectangles(b, size=size, drawn=d)
+        b = widen_tops_on_supports(b, size=size, drawn=d)
         b = seats_beside_arm_panels(b, size=size, drawn=d)
         b = retract_hidden_ends(b, size=size, drawn=d)
         b = retract_hidden_pair_ends(b, size=size, drawn=d)

@@ -14,7 +14,7 @@ from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, me
                                       stand_legs_on_bars, straighten_steps, stack_ids_upward,
                                       grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
                                       seats_under_backs_as_tops, backs_between_posts_as_one,
-                                      retract_hidden_pair_ends, shrink_hidden_centred)
+                                      retract_hidden_pair_ends, shrink_hidden_centred, widen_tops_on_supports)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -633,6 +633,33 @@ def test_rectangles_stopping_short_inside_side_boards_are_written_as_squares():
     alone = seat.clone()
     alone[0, 1] = 0
     assert torch.equal(square_hidden_rectangles(alone), alone)  # its ends seen: it stays
+
+
+def test_tops_narrower_than_their_support_are_widened_where_the_ring_is_hidden():
+    # held-out chair 1205 of the default stream (the session-26 budget pair): a seat one
+    # voxel narrower than the support under it, off centre by one, whose missing ring the
+    # side boards and back draw, against the label's one top down to the support's floor
+    from img2prog.dsl.encoding import to_blocks
+    from img2prog.dsl.text import parse_program
+
+    def blocks(text):
+        return torch.from_numpy(to_blocks(parse_program(text)))[None]
+
+    rest = ("For(2, Translation, u=(0, 0, 10))\n  Draw(Sideboard, Cuboid, P=(-2, -1, -7), G=(9, 6, 4))\nEndFor\n"
+            "Draw(Back, Cuboid, P=(-2, 3, -7), G=(14, 4, 14, 1))\n")
+    support = "Draw(Support, Cuboid, P=(-12, 0, 0), G=(10, 7))\n"
+    seat = blocks("Draw(Top, Square, P=(-2, -1, 0), G=(1, 6))\n" + support + rest)
+    wide = blocks("Draw(Top, Square, P=(-2, 0, 0), G=(1, 7))\n" + support + rest)
+    label = blocks("Draw(Top, Square, P=(-12, 0, 0), G=(11, 7))\nFor(2, Translation, u=(0, 0, 10))\n"
+                   "  Draw(Sideboard, Cuboid, P=(-1, -1, -7), G=(8, 6, 4))\nEndFor\n"
+                   "Draw(Back, Cuboid, P=(-1, 3, -7), G=(13, 4, 14, 1))\n")
+    assert torch.equal(execute(seat), execute(label)) and torch.equal(execute(wide), execute(label))
+    assert torch.equal(widen_tops_on_supports(seat), wide)
+    assert torch.equal(settle_programs(seat), label) and torch.equal(settle_programs(label), label)
+    bare = blocks("Draw(Top, Square, P=(-2, -1, 0), G=(1, 6))\n" + support)  # no boards: the ring is seen
+    assert torch.equal(widen_tops_on_supports(bare), bare)
+    both = torch.cat([seat, bare, wide])  # per shape; one already as wide is left as it is
+    assert torch.equal(widen_tops_on_supports(both), torch.cat([wide, bare, wide]))
 
 
 def test_loops_of_one_copy_or_a_zero_step_are_unwrapped():
