@@ -30,7 +30,7 @@ from img2prog.core import constants as C
 from img2prog.core.errors import InputError
 from img2prog.core.precision import autocast
 
-__all__ = ["ImageStage", "reconstruct_photo", "write_reconstruction", "reconstruct_pix3d", "pix3d_scores",
+__all__ = ["ImageStage", "reconstruct_photo", "prepare_photo", "reconstruct_prepared", "write_reconstruction", "reconstruct_pix3d", "pix3d_scores",
            "protocol_grid"]
 
 
@@ -63,33 +63,46 @@ class ImageStage:
     @torch.no_grad()
     def sketches(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """``(S, S, 3)`` uint8 crop -> ``depth (S, S)``, ``normal (3, S, S)``, ``prob (S, S)``."""
+        return {k: v[0] for k, v in self.sketch_batch(np.asarray(rgb)[None]).items()}
+
+    @torch.no_grad()
+    def sketch_batch(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """``(B, S, S, 3)`` uint8 crops -> ``depth (B, S, S)``, ``normal (B, 3, S, S)``,
+        ``prob (B, S, S)``, in one pass of the estimator."""
         from img2prog.training.image import predict_sketch
 
-        x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div(255.0)[None].to(self.device)
-        out = predict_sketch(self.sketch, x, bf16=self.device.type == "cpu")
-        return {"depth": out["depth"][0, 0].cpu().numpy(), "normal": out["normal"][0].cpu().numpy(),
-                "prob": out["prob"][0, 0].cpu().numpy()}
+        x = torch.from_numpy(np.ascontiguousarray(np.asarray(rgb).transpose(0, 3, 1, 2))).float().div(255.0)
+        out = predict_sketch(self.sketch, x.to(self.device), bf16=self.device.type == "cpu")
+        return {"depth": out["depth"][:, 0].float().cpu().numpy(), "normal": out["normal"].float().cpu().numpy(),
+                "prob": out["prob"][:, 0].float().cpu().numpy()}
 
     @torch.no_grad()
     def voxels(self, depth: np.ndarray, normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """A sketch (depth re-centred on ``mask``) -> ``(N, N, N)`` float occupancy probabilities."""
+        return self.voxel_batch(np.asarray(depth)[None], np.asarray(normal)[None], np.asarray(mask)[None])[0]
+
+    @torch.no_grad()
+    def voxel_batch(self, depth: np.ndarray, normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Sketches ``depth (B, S, S)``, ``normal (B, 3, S, S)``, ``mask (B, S, S)`` ->
+        ``(B, N, N, N)`` float occupancy probabilities, in one pass of the head."""
         from img2prog.data.image_batches import relative_depth
         from img2prog.models.sketch import sketch_to_voxel_input
 
-        d = torch.from_numpy(depth).float()[None, None]
-        m = torch.from_numpy(np.asarray(mask, bool))[None, None]
-        x = sketch_to_voxel_input(relative_depth(d, m), torch.from_numpy(normal).float()[None], m).to(self.device)
+        d = torch.from_numpy(np.asarray(depth, np.float32))[:, None]
+        m = torch.from_numpy(np.asarray(mask, bool))[:, None]
+        x = sketch_to_voxel_input(relative_depth(d, m), torch.from_numpy(np.asarray(normal, np.float32)), m)
         with autocast(self.device, enabled=self.device.type == "cpu"):
-            prob = self.head(x).sigmoid()
-        return prob[0].float().cpu().numpy()
+            prob = self.head(x.to(self.device)).sigmoid()
+        return prob.float().cpu().numpy()
 
 
-def reconstruct_photo(stage: ImageStage, image: str | os.PathLike, *, mask: str | os.PathLike | np.ndarray | None = None,
-                      bbox=None) -> dict:
+def reconstruct_photo(stage: ImageStage, image: str | os.PathLike | np.ndarray, *,
+                      mask: str | os.PathLike | np.ndarray | None = None, bbox=None) -> dict:
     """One photo -> its sketches and voxels.
 
     Args:
-        image: a PNG or JPEG (any size; RGB, RGBA or grey-scale).
+        image: a PNG or JPEG (any size; RGB, RGBA or grey-scale), or an ``(H, W, 3)``
+            uint8 array.
         mask: a mask file or an ``(H, W)`` bool array the size of the photo.
         bbox: ``(x0, y0, x1, y1)``: crop this box instead of the mask's (Pix3D's).
 
@@ -99,9 +112,23 @@ def reconstruct_photo(stage: ImageStage, image: str | os.PathLike, *, mask: str 
         ``voxels (N, N, N) float`` probabilities, ``box`` (cx, cy, side) in photo pixels,
         ``mask_source``, ``image_size`` (W, H).
     """
+    return reconstruct_prepared(stage, [prepare_photo(stage, image, mask=mask, bbox=bbox)])[0]
+
+
+def prepare_photo(stage: ImageStage, image: str | os.PathLike | np.ndarray, *,
+                  mask: str | os.PathLike | np.ndarray | None = None, bbox=None) -> dict:
+    """The crop of a photo the networks see (:func:`reconstruct_photo`'s first step):
+    ``crop``, ``silhouette`` (None where it is to be predicted), ``box``,
+    ``mask_source``, ``image_size``.  Without a mask or an alpha channel the sketch
+    estimator runs here once on the whole photo to find the object."""
     from img2prog.io.images import crop_square, fit_square, mask_bbox, paste_back, read_image, read_mask, square_box
 
-    rgb, alpha = read_image(image)
+    if isinstance(image, np.ndarray):
+        rgb, alpha = np.asarray(image, np.uint8), None
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(f"image: expected an (H, W, 3) uint8 array, got shape {rgb.shape}")
+    else:
+        rgb, alpha = read_image(image)
     H, W = rgb.shape[:2]
     S = stage.size
     if mask is not None:
@@ -125,16 +152,31 @@ def reconstruct_photo(stage: ImageStage, image: str | os.PathLike, *, mask: str 
         source = "predicted"
     box = square_box(bbox if bbox is not None else mask_bbox(m), pad=C.CROP_PAD)
     crop = crop_square(rgb, box, S, interpolation="area", fill="replicate")
-    sk = stage.sketches(crop)
-    if source == "predicted":
-        sil = sk["prob"] >= C.SILHOUETTE_THRESHOLD
-        if not sil.any():
-            raise InputError(f"{image}: no object found in the crop (the predicted silhouette is empty); give --mask")
-    else:
-        sil = crop_square(m, box, S)
-    return {"crop": crop, "depth": sk["depth"], "normal": sk["normal"], "prob": sk["prob"], "silhouette": sil,
-            "voxels": stage.voxels(sk["depth"], sk["normal"], sil), "box": tuple(float(v) for v in box),
-            "mask_source": source, "image_size": (W, H)}
+    sil = None if source == "predicted" else crop_square(m, box, S)
+    name = "image" if isinstance(image, np.ndarray) else str(image)
+    return {"crop": crop, "silhouette": sil, "box": tuple(float(v) for v in box), "mask_source": source,
+            "image_size": (W, H), "name": name}
+
+
+def reconstruct_prepared(stage: ImageStage, prepared: list[dict]) -> list[dict]:
+    """Prepared crops (:func:`prepare_photo`) -> :func:`reconstruct_photo`'s results,
+    the networks run once on the whole batch."""
+    if not prepared:
+        return []
+    sk = stage.sketch_batch(np.stack([p["crop"] for p in prepared]))
+    sils = []
+    for k, p in enumerate(prepared):
+        sil = p["silhouette"]
+        if sil is None:
+            sil = sk["prob"][k] >= C.SILHOUETTE_THRESHOLD
+            if not sil.any():
+                raise InputError(f"{p['name']}: no object found in the crop (the predicted silhouette is empty); "
+                                 f"give --mask")
+        sils.append(np.asarray(sil, bool))
+    vox = stage.voxel_batch(sk["depth"], sk["normal"], np.stack(sils))
+    return [{"crop": p["crop"], "depth": sk["depth"][k], "normal": sk["normal"][k], "prob": sk["prob"][k],
+             "silhouette": sils[k], "voxels": vox[k], "box": p["box"], "mask_source": p["mask_source"],
+             "image_size": p["image_size"]} for k, p in enumerate(prepared)]
 
 
 def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) -> np.ndarray:

@@ -110,11 +110,15 @@ def cmd_sample(a) -> int:
 def cmd_demo(a) -> int:
     from img2prog.demo import run_demo
 
-    from img2prog.io.atomic import ensure_folder
-
-    out = run_demo(ensure_folder(a.out), seed=a.seed, progress=not a.quiet)
-    rec = out / "reconstruction" / "summary.png"
-    print(f"demo written to {out}/ (open {out / 'demo.png'}" + (f" and {rec}" if rec.is_file() else "") + ")")
+    if a.pix3d is not None and not (a.pix3d / "pix3d.json").is_file():
+        raise InputError(f"--pix3d {a.pix3d}: no pix3d.json there")
+    res = run_demo(a.out, seed=a.seed, pix3d=a.pix3d, progress=not a.quiet)
+    if res is not None:
+        for r in res["inputs"]:
+            print(f"{r['name']}: IoU raw {r['raw']['iou']:.3f} -> completed {r['completed']['iou']:.3f} "
+                  f"(photos/{r['name'].replace('/', '-')}/summary.png)")
+    print(f"demo written to {a.out}/ (open {a.out / 'demo.png'}" + ("" if res is None else f" and {a.out / 'report.html'}")
+          + ")")
     return 0
 
 
@@ -253,6 +257,10 @@ def cmd_train(a) -> int:
         from img2prog.training.generator import PRESETS, train_generator as train
     elif a.what == "executor":
         from img2prog.training.executor import PRESETS, train_executor as train
+    elif a.what == "completion":
+        from img2prog.completion.training import PRESETS, train_completion as train
+    elif a.what == "viewpoint":
+        from img2prog.completion.viewpoint import PRESETS, train_viewpoint as train
     else:
         from img2prog.training.image import PRESETS as ALL, train_image as train
         PRESETS = ALL[a.what]
@@ -268,7 +276,17 @@ def cmd_train(a) -> int:
         if not Path(a.init).is_file():
             raise InputError(f"--init {a.init}: no such checkpoint")
         over["init"] = str(a.init)
-    if a.what in ("sketch", "voxel"):
+    if a.what == "completion":
+        if a.sketch:
+            raise InputError("--sketch is an option of `train voxel|viewpoint`")
+        for k in ("train_set", "val_set"):
+            if image[k] is not None and not Path(image[k]).is_dir():
+                raise InputError(f"--{k.replace('_', '-')} {image[k]}: no such folder (make one with img2prog render-dataset)")
+        if a.train_set is not None:
+            over["train_sets"] = (str(a.train_set),)
+        if a.val_set is not None:
+            over["val_set"] = str(a.val_set)
+    elif a.what in ("sketch", "voxel", "viewpoint"):
         if a.what == "sketch" and a.sketch:
             raise InputError("--sketch is an option of `train voxel`")
         for k in ("train_set", "val_set"):
@@ -276,7 +294,7 @@ def cmd_train(a) -> int:
                 raise InputError(f"--{k.replace('_', '-')} {image[k]}: no such folder (make one with img2prog render-dataset)")
         over.update({k: str(v) for k, v in image.items() if v is not None and hasattr(cfg, k)})
     elif any(v is not None for v in image.values()):
-        raise InputError("--train-set, --val-set and --sketch are options of `train sketch|voxel`")
+        raise InputError("--train-set, --val-set and --sketch are options of `train sketch|voxel|completion|viewpoint`")
     cfg = dataclasses.replace(cfg, **over)
     if a.threads:
         import torch
@@ -358,9 +376,10 @@ def build_parser() -> argparse.ArgumentParser:
     sa.add_argument("--quiet", action="store_true", help="no progress bar")
     sa.set_defaults(run=cmd_sample)
 
-    d = sub.add_parser("demo", help="one program per category: text, voxels, mesh and a picture; "
-                                    "a rendered photo through the image stage")
-    d.add_argument("--out", default="img2prog-demo")
+    d = sub.add_parser("demo", help="the main job end to end: a rendered chair and table and a Pix3D photo "
+                                    "-> programs -> the compare report; one template program per category")
+    d.add_argument("--out", default="img2prog-demo", type=Path)
+    d.add_argument("--pix3d", type=Path, help="a Pix3D folder holding pix3d.json (default: ../shared/data/pix3d)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(run=cmd_demo)
@@ -411,8 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(run=cmd_evaluate)
 
     t = sub.add_parser("train", help="train the program generator, the neural program executor, "
-                                     "the 2.5D sketch estimator or the voxel head")
-    t.add_argument("what", choices=["generator", "executor", "sketch", "voxel"])
+                                     "the 2.5D sketch estimator, the voxel head, the completion generator "
+                                     "or the viewpoint head")
+    t.add_argument("what", choices=["generator", "executor", "sketch", "voxel", "completion", "viewpoint"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
     t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow, budget, budget-chairs)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -422,8 +442,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int)
     t.add_argument("--eval-every", type=int)
     t.add_argument("--eval-count", type=int)
-    t.add_argument("--train-set", type=Path, help="sketch/voxel: a rendered set (img2prog render-dataset)")
-    t.add_argument("--val-set", type=Path, help="sketch/voxel: a held-out rendered set")
+    t.add_argument("--train-set", type=Path, help="sketch/voxel/completion/viewpoint: a rendered set "
+                   "(img2prog render-dataset; never the seed-2 test set)")
+    t.add_argument("--val-set", type=Path, help="sketch/voxel/completion/viewpoint: a held-out rendered set "
+                   "(another seed) for the periodic check and best.pt")
     t.add_argument("--sketch", type=Path, help="voxel: a sketch checkpoint whose predictions feed part of each batch")
     t.add_argument("--init", type=Path, help="generator / executor / voxel: start from the weights of this checkpoint "
                    "(generator, executor: those whose names and shapes fit)")
@@ -461,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     from img2prog.cli.image_commands import add_parsers as add_image_parsers  # reconstruct, evaluate-image
 
     add_image_parsers(sub)
+    from img2prog.cli.photo_commands import add_parsers as add_photo_parsers  # photo, compare
+
+    add_photo_parsers(sub)
     return p
 
 

@@ -354,3 +354,61 @@ SILHOUETTE_THRESHOLD: float = 0.3
 
 PIX3D_MC_LEVEL: float = 0.1
 """Marching-cubes level of the Pix3D protocol's CD and EMD on predicted probabilities."""
+
+# ---------------------------------------------------------------------------
+# Completion: agreement with the photo, viewpoint (img2prog.completion.evidence, .viewpoint).
+# ---------------------------------------------------------------------------
+EVIDENCE_CONFIDENT_ON: float = 0.7
+"""Raw voxel probability from which a voxel counts as surely filled (raw recall)."""
+
+EVIDENCE_CONFIDENT_OFF: float = 0.02
+"""Raw voxel probability up to which a voxel counts as surely empty (raw violation)."""
+
+EVIDENCE_SILHOUETTE_SLACK_PX: int = 1
+"""The silhouette is grown by this many pixels before a voxel counts as projecting
+outside it: a voxel on the outline is not shown to be empty."""
+
+EVIDENCE_NO_OVERLAP_DEPTH: float = 1.0
+"""Depth error (world units) of a candidate whose silhouette misses the photo's."""
+
+EVIDENCE_WEIGHTS: dict = {"silhouette_iou": 1.0, "raw_recall": 0.3, "depth_error": 2.0, "raw_violation": 0.5,
+                          "implausible": 0.5}
+"""Weights of :func:`img2prog.completion.evidence.combined_score` (IoU and recall add,
+depth error (world units), violation and implausibility subtract)."""
+
+CAMERA_FIT_AZIMUTH_STEP_DEG: float = 15.0
+"""Azimuth spacing of :func:`~img2prog.completion.evidence.fit_camera`'s search without given candidates."""
+
+CAMERA_FIT_ELEVATIONS_DEG: tuple = (-5.0, 5.0, 15.0, 25.0, 35.0, 45.0)
+"""Elevations the camera fit tries."""
+
+CAMERA_FIT_PRIOR_WEIGHT: float = 0.02
+"""Weight of the log-prior of an azimuth candidate against silhouette IoU in the camera fit."""
+
+CAMERA_FIT_BELOW_PENALTY: float = 0.002
+"""Camera fit: ranking penalty per degree of elevation below the horizon (a tie-break:
+the silhouette of a mirror-symmetric shape is the same from (az, el) and (-az, -el))."""
+
+CAMERA_FIT_REFINE_STEPS: int = 4
+"""Local refinement rounds of the camera fit (azimuth, elevation, scale and offset; the
+steps halve each round)."""
+
+VIEWPOINT_LABEL_SIGMA_DEG: float = 10.0
+"""Width of the viewpoint head's soft azimuth label (a Gaussian over the bins)."""
+
+VIEWPOINT_ACCURACY_DEG: float = 15.0
+"""An azimuth within this of the truth counts as right in the viewpoint evaluation."""
+
+# ---------------------------------------------------------------- photo -> program (completion)
+COMPLETION_INPUT_LEVELS: tuple[float, ...] = (0.5, 0.3, 0.15)
+"""``photo``: besides the raw probabilities, the completion generator decodes the raw grid
+on from each of these levels; the candidates are scored on the photo's evidence."""
+
+VIEWPOINT_TOP_AZIMUTHS: int = 4
+"""``photo``: the viewpoint head's likeliest azimuth bins the camera fit starts from
+(furniture is often symmetric: the head's distribution has several modes)."""
+
+DEMO_RENDER_SEED: int = 5
+"""``img2prog demo`` renders its chair and table with this seed (plus ``--seed``): not
+a seed any network here was trained or validated on (image stage 0 and 1, completion 3
+and 4; the test set is 2)."""

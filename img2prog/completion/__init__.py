@@ -1,0 +1,1 @@
+"""Program completion of photo reconstructions: photo -> raw voxels -> program-completed voxels."""
