@@ -122,3 +122,62 @@ def bench_train(*, what: str = "generator", steps: int = 5, batch: int | None = 
             "s_per_step": round(per, 3), "s_per_step_each": [round(t, 3) for t in times[1:]],
             "cpu_hours_per_1000_steps": round(per * threads * 1000 / 3600, 3) if device.type == "cpu" else None,
             "load_average": round(os.getloadavg()[0], 2)}
+
+
+def bench_photo(*, runs: int = 3, batch: int = 32, seed: int = 0, device=None) -> dict:
+    """Seconds per photo of ``img2prog photo`` and of the batched path ``compare`` runs.
+
+    Photos: template chairs and tables rendered at 256 px (seed ``seed`` + the demo's
+    render seed), masks given.  ``single_s``: wall seconds of ``img2prog photo`` in a
+    fresh process (its start-up, imports and weight loading included), the median of
+    ``runs``; ``batch_s_per_photo``: seconds per photo of ``batch`` photos through the
+    batched path in one process (networks loaded once, load excluded), scoring excluded.
+    """
+    import statistics
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from img2prog.completion.photo import PhotoModels, complete_reconstructions
+    from img2prog.core import constants as C
+    from img2prog.reconstruct import prepare_photo, reconstruct_prepared
+    from img2prog.render.dataset import RenderSetConfig, read_index, write_render_set
+
+    with tempfile.TemporaryDirectory(prefix="img2prog-bench-photo-") as tmp:
+        root = Path(tmp) / "set"
+        count = max(1, -(-batch // 2))
+        write_render_set(root, RenderSetConfig(("chair", "table"), count, views=1, size=256,
+                                               seed=C.DEMO_RENDER_SEED + seed), progress=False)
+        entries = read_index(root)[:batch]
+        single = []
+        for k in range(runs):
+            e = entries[k % len(entries)]
+            cmd = [sys.executable, "-m", "img2prog.cli.main", "photo", str(root / e["rgb"]), "--mask",
+                   str(root / e["mask"]), "--out", str(Path(tmp) / f"out{k}")]
+            if device is not None:
+                cmd += ["--device", str(device)]
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            single.append(time.perf_counter() - t0)
+            if done.returncode != 0:
+                raise RuntimeError(f"img2prog photo failed: {done.stderr.strip()[-300:]}")
+        models = PhotoModels.load(device=device)
+        import cv2
+
+        photos = [(cv2.imread(str(root / e["rgb"]))[..., ::-1].copy(), cv2.imread(str(root / e["mask"]), 0) > 0)
+                  for e in entries]
+
+        def batch_once():
+            recs = reconstruct_prepared(models.stage, [prepare_photo(models.stage, im, mask=m) for im, m in photos])
+            complete_reconstructions(models, recs)
+
+        batch_once()  # warm-up
+        t0 = time.perf_counter()
+        batch_once()
+        per_photo = (time.perf_counter() - t0) / len(photos)
+    return {"single_s": statistics.median(single), "single_runs_s": single, "batch": len(photos),
+            "batch_s_per_photo": per_photo, "threads": torch.get_num_threads(), "cpu": platform.processor() or
+            platform.machine(), "cores": os.cpu_count()}

@@ -136,6 +136,11 @@ def cmd_bench(a) -> int:
             workers = pool_size(0 if a.workers is None else _workers(a.workers), -(-count // bs))
             print(json.dumps(bench_infer(batch=bs, count=count, weights=a.weights, second=_second(a),
                                          workers=workers, device=_device(a.device), seed=a.seed, **_search(a))))
+    elif a.what == "photo":
+        from img2prog.bench import bench_photo
+
+        print(json.dumps(bench_photo(runs=a.count or 3, batch=(a.batch or [32])[0], seed=a.seed,
+                                     device=None if a.device is None else _device(a.device)), indent=1))
     elif a.what.startswith("train-"):
         from img2prog.bench import bench_train
 
@@ -455,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
-    b.add_argument("what", choices=["executor", "infer", "render", "train-generator", "train-executor"])
+    b.add_argument("what", choices=["executor", "infer", "render", "photo", "train-generator", "train-executor"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     _second_options(b, "infer: ")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
@@ -464,9 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-settle", action="store_true", help="infer: " + SETTLE_HELP)
     b.add_argument("--count", type=int,
                    help="template programs (executor 1024, infer 256, render 200 split over chair and table); "
-                        "train-*: timed steps (5)")
+                        "train-*: timed steps (5); photo: runs of the single command (3)")
     b.add_argument("--batch", type=int, nargs="+", help="batch sizes (executor 1 256, infer 64; "
-                   "train-*: one, the config's by default)")
+                   "train-*: one, the config's by default; photo: photos in the batched run, 32)")
     b.add_argument("--size", type=int, help="grid side (executor 32) or image side (render 128)")
     b.add_argument("--views", type=int, default=5, help="render: views per program")
     b.add_argument("--workers", type=int, help="processes (render: 2; infer: one per usable core from 4 batches on)")

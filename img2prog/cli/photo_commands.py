@@ -57,15 +57,18 @@ def cmd_compare(a) -> int:
         raise InputError("give either --renders SET or --pix3d pix3d.json")
     if a.batch < 1:
         raise InputError(f"--batch: expected a count >= 1, got {a.batch}")
+    if a.workers < 0:
+        raise InputError(f"--workers: expected a count >= 0, got {a.workers}")
     models = load_models(a)
     log = None if a.quiet else print
     if a.renders is not None:
-        res = compare_renders(models, a.renders, a.out, count=a.count, batch=a.batch, resume=a.resume,
-                              progress=not a.quiet, log=log)
+        res = compare_renders(models, a.renders, a.out, count=a.count, batch=a.batch, workers=a.workers,
+                              resume=a.resume, progress=not a.quiet, log=log)
     else:
         if a.count is not None:
             raise InputError("--count goes with --renders")
-        res = compare_pix3d(models, a.pix3d, a.out, batch=a.batch, resume=a.resume, progress=not a.quiet, log=log)
+        res = compare_pix3d(models, a.pix3d, a.out, batch=a.batch, workers=a.workers, resume=a.resume,
+                            progress=not a.quiet, log=log)
     from img2prog.completion.report import report_markdown
 
     print(report_markdown({**res, "inputs": []}).split("\n## Largest")[0].rstrip())
@@ -101,6 +104,8 @@ def add_parsers(sub) -> None:
     c.add_argument("--out", required=True, type=Path, help="output folder")
     c.add_argument("--count", type=int, help="--renders: the first N views only")
     c.add_argument("--batch", type=int, default=32, help="photos per network pass (default 32)")
+    c.add_argument("--workers", type=int, default=0, help="processes computing the scores (CD, EMD, stability; "
+                   "default 0: one per core; 1: in this process)")
     c.add_argument("--resume", action="store_true", help="keep the inputs a killed run scored into OUT")
     c.add_argument("--quiet", action="store_true")
     _model_options(c)

@@ -131,12 +131,22 @@ def _shape_scores(truth: np.ndarray, pred: np.ndarray, *, protocol: bool, thresh
             "emd": emd(truth, pred, level=lv) if ok else None}
 
 
+def _score_job(job) -> tuple[dict, dict]:
+    """(truth, raw probabilities, completed, protocol) -> the raw and completed scores."""
+    truth, raw_p, comp, protocol = job
+    raw = {**(_shape_scores(truth, raw_p, protocol=protocol) if truth is not None else {}), **_plausibility(raw_p)}
+    done = {**(_shape_scores(truth, comp, protocol=protocol) if truth is not None else {}), **_plausibility(comp)}
+    return raw, done
+
+
 def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: str, source: str, batch: int = 32,
-                  resume: bool = False, progress: bool = True, log=None, attribution: str | None = None) -> dict:
+                  workers: int = 0, resume: bool = False, progress: bool = True, log=None,
+                  attribution: str | None = None) -> dict:
     """Score ``items`` (dicts with ``name``, ``category``, ``load`` -- a callable of the
     item returning the photo's ``{"image", "mask", "bbox"}`` and its true voxels or None
     -- and ``protocol``: the Pix3D protocol, or IoU at 0.5 in the program frame) and
-    write the report into ``out``; returns the result (``compare.json``)."""
+    write the report into ``out``; returns the result (``compare.json``).  The scores
+    are computed by ``workers`` processes (0: one per core; 1: in this one)."""
     from tqdm import tqdm
 
     from img2prog.completion.photo import complete_reconstructions
@@ -166,9 +176,20 @@ def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: st
     todo = [it for it in items if it["name"] not in done_names]
     bar = tqdm(total=len(items), initial=len(rows), desc="compare", unit="photo", disable=not progress,
                dynamic_ncols=True)
+    workers = max(1, min(workers if workers else (os.cpu_count() or 1), len(todo)))
+    pool = None
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+
+    def pool_map(fn, jobs):
+        return list(map(fn, jobs)) if pool is None else list(pool.map(fn, jobs))
     for s in range(0, len(todo), batch):
         chunk = todo[s:s + batch]
         loaded = [it["load"](it) for it in chunk]
+        jobs, pending = [], []
         prepared = [prepare_photo(models.stage, a["image"], mask=a.get("mask"), bbox=a.get("bbox")) for a, _ in loaded]
         recs = reconstruct_prepared(models.stage, prepared)
         dones = complete_reconstructions(models, recs)
@@ -179,10 +200,7 @@ def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: st
             raw_p = np.asarray(rec["voxels"], np.float32)
             comp = np.asarray(done["completed"], np.float32)
             protocol = it["protocol"]
-            row["raw"] = {**(_shape_scores(truth, raw_p, protocol=protocol) if truth is not None else {}),
-                          **_plausibility(raw_p)}
-            row["completed"] = {**(_shape_scores(truth, comp, protocol=protocol) if truth is not None else {}),
-                                **_plausibility(comp)}
+            jobs.append((truth, raw_p, comp, protocol))
             if protocol:  # the raw grid's threshold is searched over the set at the end: keep its probabilities
                 np.save(_raw_path(out, it["name"]), raw_p.astype(np.float16))
             pics = _pictures(rec, done, truth)
@@ -190,10 +208,16 @@ def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: st
             for k, v in pics.items():
                 atomic_write_bytes(folder / f"{k}.png", v)
             row["pictures"] = {k: f"pictures/{it['name']}/{k}.png" for k in pics}
+            pending.append(row)
+        # the scores (EMD's assignment is most of a photo's time) in parallel, then logged in order
+        for row, (raw_s, comp_s) in zip(pending, pool_map(_score_job, jobs)):
+            row["raw"], row["completed"] = raw_s, comp_s
             append_log(log_path, row)
             rows.append(row)
             bar.update(1)
     bar.close()
+    if pool is not None:
+        pool.shutdown()
     _pix3d_protocol(rows, items, out)
     for r in rows:
         ri, ci = r["raw"].get("iou"), r["completed"].get("iou")
@@ -231,19 +255,19 @@ def _pix3d_protocol(rows: list[dict], items: list[dict], out: Path) -> None:
 
 
 def compare_renders(models, root: str | os.PathLike, out: str | os.PathLike, *, count: int | None = None,
-                    batch: int = 32, resume: bool = False, progress: bool = True, log=None) -> dict:
+                    batch: int = 32, workers: int = 0, resume: bool = False, progress: bool = True, log=None) -> dict:
     """Every view of a rendered set (its mask given) through ``photo``, raw and completed
     scored against the set's canonical voxels; writes the report into ``out``."""
     root = Path(root)
     if not (root / "dataset.json").is_file():
         raise InputError(f"--renders {root}: not a rendered set (no dataset.json; make one with img2prog render-dataset)")
     items = _render_inputs(root, count)
-    return compare_items(models, items, out, kind="renders", source=str(root), batch=batch, resume=resume,
-                         progress=progress, log=log)
+    return compare_items(models, items, out, kind="renders", source=str(root), batch=batch, workers=workers,
+                         resume=resume, progress=progress, log=log)
 
 
 def compare_pix3d(models, json_path: str | os.PathLike, out: str | os.PathLike, *, batch: int = 32,
-                  resume: bool = False, progress: bool = True, log=None) -> dict:
+                  workers: int = 0, resume: bool = False, progress: bool = True, log=None) -> dict:
     """Every entry of a ``pix3d.json`` (its mask and bbox) through ``photo``, raw and
     completed scored against its ``voxel.mat`` under the Pix3D protocol."""
     from img2prog.io.voxels import load_pix3d_entries
@@ -252,8 +276,8 @@ def compare_pix3d(models, json_path: str | os.PathLike, out: str | os.PathLike, 
     if not entries:
         raise InputError(f"{json_path}: no entries")
     items = [pix3d_item(e) for e in entries]
-    return compare_items(models, items, out, kind="pix3d", source=str(json_path), batch=batch, resume=resume,
-                         progress=progress, log=log, attribution=PIX3D)
+    return compare_items(models, items, out, kind="pix3d", source=str(json_path), batch=batch, workers=workers,
+                         resume=resume, progress=progress, log=log, attribution=PIX3D)
 
 
 def pix3d_item(entry) -> dict:

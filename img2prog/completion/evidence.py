@@ -382,6 +382,7 @@ def evidence_scores(candidates: torch.Tensor, camera: ViewCamera, *, silhouette:
       (:data:`~img2prog.core.constants.EVIDENCE_NO_OVERLAP_DEPTH` without such pixels);
     * ``raw_recall`` (with ``raw_prob``): the share of the confident raw voxels
       (``>= EVIDENCE_CONFIDENT_ON``) the candidate fills (1 without any);
+    * ``raw_iou`` (with ``raw_prob``): IoU of the candidate with the raw grid at 0.5;
     * ``raw_violation`` (with ``raw_prob``): the share of the candidate's voxels that
       the raw grid surely leaves empty (``<= EVIDENCE_CONFIDENT_OFF``) *and* that
       project off the silhouette: space the photo shows empty.  Voxels hidden behind
@@ -412,6 +413,9 @@ def evidence_scores(candidates: torch.Tensor, camera: ViewCamera, *, silhouette:
         n_sure = int(sure.sum())
         hit = (occ & sure[None]).flatten(1).sum(1).float()
         out["raw_recall"] = hit / n_sure if n_sure else torch.ones(len(occ), device=occ.device)
+        on = raw >= 0.5
+        inter = (occ & on[None]).flatten(1).sum(1).float()
+        out["raw_iou"] = inter / (occ | on[None]).flatten(1).sum(1).float().clamp_min(1)
         bad = (occ & _shown_empty(camera, sil, raw)[None]).flatten(1).sum(1).float()
         out["raw_violation"] = bad / occ.flatten(1).sum(1).float().clamp_min(1)
     return out
@@ -420,7 +424,7 @@ def evidence_scores(candidates: torch.Tensor, camera: ViewCamera, *, silhouette:
 def combined_score(scores: dict[str, torch.Tensor], *, plausible: torch.Tensor | None = None) -> torch.Tensor:
     """One score per candidate (higher is better), with ``w = C.EVIDENCE_WEIGHTS``:
 
-    ``w[silhouette_iou] * silhouette_iou + w[raw_recall] * raw_recall
+    ``w[silhouette_iou] * silhouette_iou + w[raw_iou] * raw_iou + w[raw_recall] * raw_recall
     - w[depth_error] * depth_error - w[raw_violation] * raw_violation
     - w[implausible] * (not plausible)``; a term whose score is missing (no depth, no
     raw voxels, no ``plausible``) counts 0.  ``plausible (M,)`` bool.
@@ -430,7 +434,7 @@ def combined_score(scores: dict[str, torch.Tensor], *, plausible: torch.Tensor |
     w = C.EVIDENCE_WEIGHTS
     iou = scores["silhouette_iou"].float()
     total = w["silhouette_iou"] * iou
-    for key, sign in (("raw_recall", 1.0), ("depth_error", -1.0), ("raw_violation", -1.0)):
+    for key, sign in (("raw_iou", 1.0), ("raw_recall", 1.0), ("depth_error", -1.0), ("raw_violation", -1.0)):
         if key in scores:
             total = total + sign * w[key] * scores[key].float().to(iou.device)
     if plausible is not None:

@@ -93,6 +93,16 @@ def complete_reconstructions(models: PhotoModels, recs: list[dict], *, evidence:
     L = inputs.shape[1] if evidence else 1
     blocks_shape = (models.completion.cfg.blocks, C.NUM_STEPS, C.ROW_WIDTH)
     blocks = models.completion.infer(inputs[:, :L].reshape(B * L, 1, N, N, N))["blocks"].view(B, L, *blocks_shape)
+    if evidence and C.COMPLETION_POLISH_ROUNDS:
+        # each decoding fitted to the raw grid with every part kept: faces move onto what
+        # the voxel head saw, the parts it missed stay where the program put them
+        from img2prog.executor.refine import polish_programs
+
+        raw = (prob >= 0.5).repeat_interleave(L, 0)
+        fitted = polish_programs(raw, blocks.reshape(B * L, *blocks_shape), rounds=C.COMPLETION_POLISH_ROUNDS,
+                                 drops=False).view(B, L, *blocks_shape)
+        blocks = torch.cat([blocks, fitted], 1)
+        L = 2 * L
     drawn = execute(blocks.reshape(B * L, *blocks_shape), size=N).view(B, L, N, N, N)
     t_decode = time.perf_counter() - t0
     cams, t_cams = _cameras(models, recs, prob) if evidence else ([None] * B, 0.0)
@@ -107,11 +117,15 @@ def complete_reconstructions(models: PhotoModels, recs: list[dict], *, evidence:
             sc = evidence_scores(drawn[b], cam, silhouette=sil, depth=torch.from_numpy(
                 np.asarray(r["depth"], np.float32) * np.asarray(r["silhouette"], np.float32)).to(dev),
                 raw_prob=prob[b])
-            plausible = torch.tensor([bool(d.any()) and is_stable(d.cpu().numpy()) and is_connected(d.cpu().numpy())
-                                      for d in drawn[b]], device=dev)
-            total = combined_score(sc, plausible=plausible)
-            pick = int(total.argmax())
-            rows = [{"input": _input_name(k), "score": float(total[k]), "plausible": bool(plausible[k]),
+            total = combined_score(sc)
+            # the implausibility penalty, checked best first: stability costs a hull test
+            # per shape, and the first candidate is plausible almost always
+            plausible = [None] * L
+            while plausible[pick := int(total.argmax())] is None:
+                d = drawn[b, pick].cpu().numpy()
+                plausible[pick] = bool(d.any()) and is_connected(d) and is_stable(d)
+                total[pick] -= C.EVIDENCE_WEIGHTS["implausible"] * (not plausible[pick])
+            rows = [{"input": _input_name(k), "score": float(total[k]), "plausible": plausible[k],
                      **{key: float(v[k]) for key, v in sc.items()}} for k in range(L)]
         completed = drawn[b, pick]
         info = {"blocks": blocks[b, pick].cpu(), "completed": completed.cpu().numpy(), "camera": cam,
@@ -128,7 +142,10 @@ def complete_reconstructions(models: PhotoModels, recs: list[dict], *, evidence:
 
 
 def _input_name(k: int) -> str:
-    return "probabilities" if k == 0 else f"raw >= {C.COMPLETION_INPUT_LEVELS[k - 1]:g}"
+    """What candidate ``k`` decoded (and whether it was then fitted to the raw grid)."""
+    n = 1 + len(C.COMPLETION_INPUT_LEVELS)
+    base = "probabilities" if k % n == 0 else f"raw >= {C.COMPLETION_INPUT_LEVELS[k % n - 1]:g}"
+    return base + (", fitted" if k >= n else "")
 
 
 def _cameras(models: PhotoModels, recs: list[dict], prob: torch.Tensor) -> tuple[list, float]:

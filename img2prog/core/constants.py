@@ -371,10 +371,13 @@ outside it: a voxel on the outline is not shown to be empty."""
 EVIDENCE_NO_OVERLAP_DEPTH: float = 1.0
 """Depth error (world units) of a candidate whose silhouette misses the photo's."""
 
-EVIDENCE_WEIGHTS: dict = {"silhouette_iou": 1.0, "raw_recall": 0.3, "depth_error": 2.0, "raw_violation": 0.5,
-                          "implausible": 0.5}
-"""Weights of :func:`img2prog.completion.evidence.combined_score` (IoU and recall add,
-depth error (world units), violation and implausibility subtract)."""
+EVIDENCE_WEIGHTS: dict = {"silhouette_iou": 1.0, "raw_iou": 1.0, "raw_recall": 0.25, "depth_error": 1.0,
+                          "raw_violation": 0.5, "implausible": 0.5}
+"""Weights of :func:`img2prog.completion.evidence.combined_score` (the IoUs and recall add,
+depth error (world units), violation and implausibility subtract).  Chosen on the
+validation renders (seed 4, 360 views; two-fold cross-validated by program) for the
+completed shape's IoU with the truth; the implausibility penalty makes a plausible
+candidate win wherever there is one."""
 
 CAMERA_FIT_AZIMUTH_STEP_DEG: float = 15.0
 """Azimuth spacing of :func:`~img2prog.completion.evidence.fit_camera`'s search without given candidates."""
@@ -412,3 +415,7 @@ DEMO_RENDER_SEED: int = 5
 """``img2prog demo`` renders its chair and table with this seed (plus ``--seed``): not
 a seed any network here was trained or validated on (image stage 0 and 1, completion 3
 and 4; the test set is 2)."""
+
+COMPLETION_POLISH_ROUNDS: int = 8
+"""``photo``: face moves (no part dropped) fitting each decoding to the raw grid at 0.5;
+the fitted programs join the candidates (0: none)."""

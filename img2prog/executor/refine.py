@@ -412,7 +412,7 @@ def drop_hidden_blocks(blocks: torch.Tensor, *, size: int = C.GRID_SIZE) -> torc
 
 @torch.no_grad()
 def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int = C.POLISH_ROUNDS,
-                    chunk: int = 2048) -> torch.Tensor:
+                    chunk: int = 2048, drops: bool = True) -> torch.Tensor:
     """Hill-climb whole programs on IoU with the target by local edits (:func:`_moves`)
     and by dropping a block.
 
@@ -427,6 +427,9 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
         blocks: (B, K, 3, 8) int64 programs.
         rounds: at most this many edits per shape.
         chunk: candidate programs executed per call (memory: ``chunk * N**3`` bytes).
+        drops: also try dropping blocks (and drop hidden ones first); ``False`` keeps
+            every part, only moving faces: how ``photo`` fits a completed program to
+            raw voxels that miss parts it put back.
 
     Returns:
         (B, K, 3, 8) int64, the polished programs.
@@ -439,11 +442,14 @@ def polish_programs(target: torch.Tensor, blocks: torch.Tensor, *, rounds: int =
     live = (cur < 1).nonzero(as_tuple=True)[0]
     # A block drawn twice (a generator that has not stopped repeats one) cannot be
     # dropped by single drops when it is wrong: the copies go first, the drawing kept.
-    blocks[live] = drop_hidden_blocks(blocks[live], size=N)
+    if drops:
+        blocks[live] = drop_hidden_blocks(blocks[live], size=N)
     for _ in range(rounds):
         if not live.numel():
             break
         cand, shape, raw, M = _edit_round(words, target, blocks, live, chunk=chunk)
+        if not drops:
+            cand, shape, raw = cand[:M], shape[:M], raw[:M]
         # a dropped block wins ties: of two programs drawing as well, the shorter
         bonus = torch.cat([torch.zeros(M), torch.full((len(cand) - M,), C.DROP_BONUS)]).to(cand.device)
         first = first_best(raw + bonus, shape, cur)

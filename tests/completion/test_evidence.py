@@ -177,7 +177,8 @@ def test_evidence_ranks_the_true_shape_above_the_legless_one():
     depth = torch.where(sil, photo["depth"][0] - photo["depth"][0][sil].mean(), torch.zeros(()))
     cands = torch.stack([legless, true])
     s = evidence_scores(cands, cam, silhouette=sil, depth=depth, raw_prob=true.float())
-    assert set(s) == {"silhouette_iou", "depth_error", "raw_recall", "raw_violation"}
+    assert set(s) == {"silhouette_iou", "depth_error", "raw_iou", "raw_recall", "raw_violation"}
+    assert s["raw_iou"][1] == 1.0 and s["raw_iou"][0] < 1.0
     assert all(v.shape == (2,) for v in s.values())
     assert s["silhouette_iou"][1] > 0.999 and s["silhouette_iou"][0] < 0.8
     assert s["raw_recall"][1] == 1.0 and s["raw_recall"][0] < 0.8
