@@ -9,12 +9,13 @@ The small API (heavy modules load on first use)::
     progs = img2prog.sample("chair", 4, seed=0)
     shape = img2prog.load("voxel.mat")      # (32, 32, 32) bool in the program frame
     scores = img2prog.metrics(shape, vox[0])
+    res = img2prog.photo("chair.png", mask="chair_mask.png")  # photo -> program completing the raw voxels
 """
 from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["parse", "format", "execute", "sample", "load", "metrics"]
+__all__ = ["parse", "format", "execute", "sample", "load", "metrics", "photo"]
 
 
 def parse(text: str, *, source: str | None = None):
@@ -50,6 +51,31 @@ def load(path):
     from img2prog.io.voxels import load_shape
 
     return load_shape(path)
+
+
+def photo(image, *, mask=None, device=None) -> dict:
+    """A photo (path or (H, W, 3) uint8 array) -> ``program`` (a program), ``raw`` (the image
+    stage's (32, 32, 32) voxel probabilities), ``completed`` ((32, 32, 32) bool, the
+    program's execution), ``silhouette_iou`` (of the program against the mask) and
+    ``camera``; the shipped networks are loaded once per device
+    (see :func:`img2prog.completion.photo.run_photo`)."""
+    from img2prog.completion.photo import run_photo
+    from img2prog.dsl.encoding import from_blocks
+
+    res = run_photo(_photo_models(str(device or "cpu")), image, mask=mask)
+    return {"program": from_blocks(res["blocks"].numpy()), "raw": res["voxels"], "completed": res["completed"],
+            "silhouette_iou": res["silhouette_iou"], "camera": res["camera"], "mask_source": res["mask_source"]}
+
+
+_MODELS: dict = {}
+
+
+def _photo_models(device: str):
+    if device not in _MODELS:
+        from img2prog.completion.photo import PhotoModels
+
+        _MODELS[device] = PhotoModels.load(device=device)
+    return _MODELS[device]
 
 
 def __getattr__(name: str):

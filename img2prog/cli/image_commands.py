@@ -13,7 +13,7 @@ from img2prog.core.errors import InputError
 __all__ = ["add_parsers", "cmd_reconstruct", "cmd_evaluate_image", "evaluation_table"]
 
 PIX3D = "Pix3D (Sun et al., CVPR 2018), CC BY 4.0"
-TEST_SEED = 2  # render seed of the test set: training sets use 0, validation sets 1
+from img2prog.core.constants import RENDER_TEST_SEED as TEST_SEED  # training sets use 0, validation sets 1
 
 
 def _stage(a):

@@ -275,6 +275,10 @@ def cmd_train(a) -> int:
     over = {k: v for k, v in {"steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
                               "eval_every": a.eval_every, "eval_count": a.eval_count}.items() if v is not None}
     image = {"train_set": a.train_set, "val_set": a.val_set, "sketch": a.sketch}
+    if a.what != "completion" and a.train_set is not None:
+        if len(a.train_set) > 1:
+            raise InputError(f"--train-set: `train {a.what}` takes one set, got {len(a.train_set)}")
+        image["train_set"] = a.train_set[0]
     if a.init is not None:
         if a.what == "sketch":
             raise InputError("--init is an option of `train generator|executor|voxel`")
@@ -285,10 +289,11 @@ def cmd_train(a) -> int:
         if a.sketch:
             raise InputError("--sketch is an option of `train voxel|viewpoint`")
         for k in ("train_set", "val_set"):
-            if image[k] is not None and not Path(image[k]).is_dir():
-                raise InputError(f"--{k.replace('_', '-')} {image[k]}: no such folder (make one with img2prog render-dataset)")
+            for v in ([] if image[k] is None else image[k] if k == "train_set" else [image[k]]):
+                if not Path(v).is_dir():
+                    raise InputError(f"--{k.replace('_', '-')} {v}: no such folder (make one with img2prog render-dataset)")
         if a.train_set is not None:
-            over["train_sets"] = (str(a.train_set),)
+            over["train_sets"] = tuple(str(v) for v in a.train_set)
         if a.val_set is not None:
             over["val_set"] = str(a.val_set)
     elif a.what in ("sketch", "voxel", "viewpoint"):
@@ -447,8 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int)
     t.add_argument("--eval-every", type=int)
     t.add_argument("--eval-count", type=int)
-    t.add_argument("--train-set", type=Path, help="sketch/voxel/completion/viewpoint: a rendered set "
-                   "(img2prog render-dataset; never the seed-2 test set)")
+    t.add_argument("--train-set", type=Path, action="append", help="sketch/voxel/completion/viewpoint: a rendered "
+                   "set (img2prog render-dataset; never the seed-2 test set); completion: repeat it for several")
     t.add_argument("--val-set", type=Path, help="sketch/voxel/completion/viewpoint: a held-out rendered set "
                    "(another seed) for the periodic check and best.pt")
     t.add_argument("--sketch", type=Path, help="voxel: a sketch checkpoint whose predictions feed part of each batch")

@@ -5,7 +5,6 @@ Wired with ``add_parsers(sub)``; user errors raise
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from img2prog.core.errors import InputError

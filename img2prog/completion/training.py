@@ -23,11 +23,10 @@ from pathlib import Path
 
 import torch
 
-from img2prog.core import constants as C
 from img2prog.core.errors import InputError
-from img2prog.core.precision import autocast
-from img2prog.models.generator import GeneratorConfig, ProgramGenerator, teacher_canvases
+from img2prog.models.generator import GeneratorConfig, teacher_canvases
 from img2prog.training.config import TrainConfig
+from img2prog.training.generator import _GeneratorTask
 
 __all__ = ["CompletionTrainConfig", "PRESETS", "train_completion", "evaluate_completion"]
 
@@ -59,6 +58,8 @@ class CompletionTrainConfig(TrainConfig):
 
 PRESETS = {
     "default": CompletionTrainConfig(),
+    # a second stage on more rendered sets: mostly image-stage pairs, a lower rate
+    "images": CompletionTrainConfig(image_share=0.7, clean_share=0.1, lr=3e-4, steps=5000),
     # for tests and smoke runs: a 16^3 grid, a tiny network, two steps
     "tiny": CompletionTrainConfig(model=GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8),
                                   init="", steps=2, batch=4, eval_every=2, eval_count=8, ckpt_every=1, warmup=1),
@@ -67,23 +68,20 @@ PRESETS = {
 
 def _resize(prob: torch.Tensor, n: int) -> torch.Tensor:
     """``(B, 1, M, M, M)`` probabilities -> ``n``^3 (max-pooled down; for tiny test grids)."""
-    m = prob.shape[-1]
-    if m == n:
-        return prob
-    if m % n:
-        raise InputError(f"pairs at {m}^3 cannot feed a {n}^3 generator")
-    return torch.nn.functional.max_pool3d(prob, m // n)
+    from img2prog.training.image import _resize_voxels
+
+    return _resize_voxels(prob[:, 0], n)[:, None]
 
 
-class _CompletionTask:
-    kind = "generator"  # a generator checkpoint: `img2prog photo --completion` and `infer --weights` load it
+class _CompletionTask(_GeneratorTask):
+    """The generator's task (network, teacher-forced loss; a generator checkpoint, as
+    ``photo --completion-weights`` and ``infer --weights`` load) on completion batches."""
 
     def __init__(self, cfg: CompletionTrainConfig, dev, *, progress: bool = False):
         from img2prog.completion.pairs import build_pairs
         from img2prog.reconstruct import ImageStage
 
-        self.cfg, self.dev = cfg, dev
-        self.model = ProgramGenerator(cfg.model).to(dev).to(memory_format=torch.channels_last_3d)
+        super().__init__(cfg, dev)
         if cfg.image_share > 0 and not cfg.train_sets:
             raise InputError("completion training with image_share > 0 needs --train-set (a rendered set)")
         stage = ImageStage.load(device=dev) if (cfg.train_sets or cfg.val_set) else None
@@ -122,14 +120,6 @@ class _CompletionTask:
         target = torch.cat(targets).to(self.dev)
         canv, live = teacher_canvases(blocks, size=N)
         return blocks, canv, live, target
-
-    def loss(self, model, batch):
-        from img2prog.losses.program import generator_loss
-
-        blocks, canv, live, target = batch
-        with autocast(self.dev, enabled=self.cfg.bf16):
-            logits, arg_logits = model(target, canv.unsqueeze(2), blocks, live)
-        return generator_loss(logits.float(), arg_logits.float(), blocks, live)
 
     def evaluate(self):
         if self.val is None:
@@ -196,24 +186,10 @@ def train_completion(cfg: CompletionTrainConfig, out: str | Path, *, resume: boo
         ck = load_checkpoint(cfg.init, kind="generator")
         conf = ck["config"]
         cfg = replace(cfg, model=GeneratorConfig.from_dict(conf["model"] if "model" in conf else conf))
+    from img2prog.data.rendered import refuse_test_set
+
     for s in (*cfg.train_sets, cfg.val_set):
         if s:
-            _refuse_test_set(s)
+            refuse_test_set(s)
     return run(cfg, lambda dev, prog: _CompletionTask(cfg, dev, progress=prog), out, resume=resume, device=device,
                progress=progress, log=log)
-
-
-def _refuse_test_set(root: str) -> None:
-    """The seed-2 render set is for reporting only: never trained on, never used to
-    choose a checkpoint."""
-    import json
-
-    from img2prog.cli.image_commands import TEST_SEED
-
-    path = Path(root) / "dataset.json"
-    try:
-        seed = json.loads(path.read_text())["config"]["seed"]
-    except (OSError, ValueError, KeyError, TypeError):
-        raise InputError(f"{root}: not a rendered set (no readable dataset.json)") from None
-    if seed == TEST_SEED:
-        raise InputError(f"{root}: a seed-{TEST_SEED} set is the held-out test set; train and validate on other seeds")

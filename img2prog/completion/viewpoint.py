@@ -317,8 +317,13 @@ def train_viewpoint(cfg: ViewpointTrainConfig, out: str | Path, *, resume: bool 
     ``config.json`` and ``log.jsonl`` into ``out``."""
     from img2prog.training.loop import run
 
+    from img2prog.data.rendered import refuse_test_set
+
     if not cfg.train_set:
         raise InputError("no training set: give train_set (a folder from img2prog render-dataset)")
+    for s in (cfg.train_set, cfg.val_set):
+        if s:
+            refuse_test_set(s)
     return run(cfg, lambda dev, show: _ViewpointTask(cfg, dev, show), out, resume=resume, device=device,
                progress=progress, log=log)
 

@@ -419,3 +419,8 @@ and 4; the test set is 2)."""
 COMPLETION_POLISH_ROUNDS: int = 8
 """``photo``: face moves (no part dropped) fitting each decoding to the raw grid at 0.5;
 the fitted programs join the candidates (0: none)."""
+
+RENDER_TEST_SEED: int = 2
+"""Render seed of the held-out test set (the image stage trains on seed 0 and validates
+on 1, the completion stage on 3 and 4): reported on, never trained on or used to choose
+a checkpoint; the completion and viewpoint trainers refuse it."""

@@ -37,9 +37,22 @@ from torch.utils.data import Dataset
 from img2prog.core import constants as C
 from img2prog.core.errors import Img2ProgError, InputError
 
-__all__ = ["RenderedDataset", "load_sample", "VOXEL_FRAMES"]
+__all__ = ["RenderedDataset", "load_sample", "refuse_test_set", "VOXEL_FRAMES", "TEST_SEED"]
 
 VOXEL_FRAMES = ("canonical", "view", "both")
+TEST_SEED = C.RENDER_TEST_SEED
+
+
+def refuse_test_set(root: str | os.PathLike) -> None:
+    """Raise :class:`InputError` if ``root`` is a rendered set of seed :data:`TEST_SEED`
+    (what the completion and viewpoint trainers call on every set they are given)."""
+    path = Path(root) / "dataset.json"
+    try:
+        seed = json.loads(path.read_text())["config"]["seed"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise InputError(f"{root}: not a rendered set (no readable dataset.json)") from None
+    if seed == TEST_SEED:
+        raise InputError(f"{root}: a seed-{TEST_SEED} set is the held-out test set; train and validate on other seeds")
 
 
 def _imread(path: Path) -> np.ndarray:

@@ -11,7 +11,6 @@ from html.parser import HTMLParser
 import cv2
 import numpy as np
 import pytest
-import torch
 from PIL import Image
 
 pytest.importorskip("pyrender")
@@ -185,3 +184,25 @@ def test_compare_pix3d_photos(pix3d_root, tmp_path, capsys, one_thread):
     assert res["overall"]["count"] == 4 and set(res["categories"]) == {"bed", "chair"}
     assert "CC BY 4.0" in res["attribution"] and "CC BY 4.0" in (out / "report.md").read_text()
     assert all(0 <= r["raw"]["iou"] <= 1 and 0 <= r["completed"]["iou"] <= 1 for r in res["inputs"])
+
+
+def test_demo_runs_the_main_job_end_to_end(tmp_path, capsys, one_thread):
+    from tests.conftest import PIX3D
+
+    out = tmp_path / "demo"
+    code, stdout, err = run(capsys, "demo", "--out", out, "--quiet")
+    assert code == 0, err
+    assert (out / "demo.png").is_file() and (out / "report.html").is_file() and (out / "report.md").is_file()
+    res = json.loads((out / "compare.json").read_text())
+    names = [r["name"] for r in res["inputs"]]
+    assert names[:2] == ["chair/000000/v00", "table/000000/v00"]
+    if PIX3D.is_dir():
+        assert names[2:] == ["chair/0044"] and "CC BY 4.0" in res["attribution"]
+        assert "CC BY 4.0" in json.loads((out / "photos" / "chair-0044" / "info.json").read_text())["attribution"]
+    for n in names:
+        folder = out / "photos" / n.replace("/", "-")
+        assert (folder / "summary.png").is_file() and (folder / "program.prog").is_file()
+        assert f"{n}: IoU raw" in stdout
+    rows = _Rows()
+    rows.feed((out / "report.html").read_text())
+    assert set(rows.rows) == set(names)

@@ -77,3 +77,19 @@ def test_the_seed_2_test_set_is_refused(rendered, tmp_path):
         with pytest.raises(InputError, match="seed-2 set is the held-out test set"):
             train_completion(cfg, tmp_path / "run", progress=False, log=lambda *_: None)
     assert not (tmp_path / "run").exists()
+
+
+def test_train_completion_from_the_command_line(rendered, tmp_path, capsys):
+    from img2prog.cli.main import main
+
+    out = tmp_path / "cli"
+    code = main(["train", "completion", "--preset", "tiny", "--out", str(out), "--train-set", str(rendered),
+                 "--train-set", str(rendered), "--val-set", str(rendered), "--threads", "1", "--quiet"])
+    assert code == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train_sets"] == [str(rendered)] * 2 and cfg["val_set"] == str(rendered)
+    assert (out / "best.pt").is_file()
+    capsys.readouterr()
+    code = main(["train", "sketch", "--preset", "tiny", "--out", str(tmp_path / "s"), "--train-set", str(rendered),
+                 "--train-set", str(rendered), "--quiet"])
+    assert code == 2 and "takes one set, got 2" in capsys.readouterr().err

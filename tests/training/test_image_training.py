@@ -159,7 +159,7 @@ def test_sketch_loss_decreases_on_a_tiny_overfit_set(rendered):
     (["train", "sketch", "--preset", "tiny", "--train-set", "{set}", "--sketch", "{tmp}/s.pt", "--out", "{tmp}/r"],
      "--sketch is an option of `train voxel`"),
     (["train", "generator", "--preset", "tiny", "--train-set", "{set}", "--out", "{tmp}/r"],
-     "--train-set, --val-set and --sketch are options of `train sketch|voxel`"),
+     "--train-set, --val-set and --sketch are options of `train sketch|voxel|completion|viewpoint`"),
     (["train", "sketch", "--preset", "tiny", "--train-set", "{set}", "--init", "{voxel}", "--out", "{tmp}/r"],
      "--init is an option of `train generator|executor|voxel`"),
     (["train", "generator", "--preset", "tiny", "--init", "{tmp}/none.pt", "--out", "{tmp}/r"],
