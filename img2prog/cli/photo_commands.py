@@ -70,7 +70,7 @@ def cmd_compare(a) -> int:
                             progress=not a.quiet, log=log)
     from img2prog.completion.report import report_markdown
 
-    print(report_markdown({**res, "inputs": []}).split("\n## Largest")[0].rstrip())
+    print(report_markdown(res).split("\n## Largest")[0].rstrip())
     print(f"wrote {Path(a.out) / 'compare.json'}, report.md and report.html")
     return 0
 
