@@ -15,14 +15,22 @@ FORMAT = "img2prog-checkpoint-1"
 
 
 def save_checkpoint(path: str | os.PathLike, *, kind: str, model: dict, config: dict,
-                    metrics: dict | None = None, extra: dict | None = None, half: bool = False) -> None:
-    """Write a checkpoint atomically.  ``half`` stores floating tensors as fp16 (shipping)."""
+                    metrics: dict | None = None, extra: dict | None = None, half: bool = False,
+                    int8: bool = False) -> None:
+    """Write a checkpoint atomically.  ``half`` stores floating tensors as fp16 (shipping);
+    ``int8`` stores the large ones (matrices and kernels) as int8 with an fp16 scale per
+    output row (:func:`quantize_state`; half the size of fp16), the rest as fp16."""
     from img2prog.io.atomic import atomic_write_bytes
 
-    if half:
+    scales = None
+    if int8:
+        model, scales = quantize_state(model)
+    elif half:
         model = {k: (v.half() if v.is_floating_point() else v) for k, v in model.items()}
     blob = {"format": FORMAT, "kind": kind, "model": model, "config": config,
             "metrics": metrics or {}, **(extra or {})}
+    if scales is not None:
+        blob["int8_scales"] = scales
     buf = io.BytesIO()
     torch.save(blob, buf)
     atomic_write_bytes(path, buf.getvalue())
@@ -43,7 +51,36 @@ def load_checkpoint(path: str | os.PathLike, *, kind: str | None = None, map_loc
         raise CheckpointError(f"{path}: not an img2prog checkpoint (expected format {FORMAT!r})")
     if kind is not None and blob.get("kind") != kind:
         raise CheckpointError(f"{path}: holds a {blob.get('kind')!r} checkpoint, expected {kind!r}")
+    if "int8_scales" in blob:
+        blob["model"] = dequantize_state(blob["model"], blob.pop("int8_scales"))
     return blob
+
+
+_INT8_MIN_SIZE = 1024  # tensors smaller than this (biases, norms) stay fp16
+
+
+def quantize_state(state: dict) -> tuple[dict, dict]:
+    """A state_dict -> (state with its large floating tensors as int8, their fp16 scales):
+    symmetric, one scale per output row (dim 0), ``w = q * scale``."""
+    out, scales = {}, {}
+    for k, v in state.items():
+        if v.is_floating_point() and v.dim() >= 2 and v.numel() >= _INT8_MIN_SIZE:
+            rows = v.detach().float().reshape(v.shape[0], -1)
+            scale = (rows.abs().amax(1) / 127.0).clamp_min(1e-12)
+            out[k] = torch.round(rows / scale[:, None]).to(torch.int8).reshape(v.shape)
+            scales[k] = scale.half()
+        else:
+            out[k] = v.half() if v.is_floating_point() else v
+    return out, scales
+
+
+def dequantize_state(state: dict, scales: dict) -> dict:
+    """The inverse of :func:`quantize_state` (float32 for the quantised tensors)."""
+    out = dict(state)
+    for k, scale in scales.items():
+        q = state[k]
+        out[k] = (q.float().reshape(q.shape[0], -1) * scale.float()[:, None]).reshape(q.shape)
+    return out
 
 
 def load_state(module: torch.nn.Module, state: dict, *, path: str | os.PathLike = "checkpoint") -> None:

@@ -111,6 +111,33 @@ def test_bad_checkpoints(tmp_path):
         load_checkpoint(tmp_path / "none.pt")
 
 
+def test_int8_checkpoints_round_trip_within_half_a_step(tmp_path):
+    from img2prog.training.checkpoint import dequantize_state, quantize_state
+
+    state = ProgramGenerator(TINY).state_dict()
+    q, scales = quantize_state(state)
+    assert scales and all(q[k].dtype == torch.int8 for k in scales)
+    assert all(v.dtype != torch.float32 for v in q.values())  # the rest is fp16
+    back = dequantize_state(q, scales)
+    for k, v in state.items():
+        if k in scales:  # within half a step (the row's largest weight / 127), plus the fp16 scale's rounding
+            step = v.reshape(v.shape[0], -1).abs().amax(1) / 127
+            err = (back[k] - v).reshape(v.shape[0], -1).abs().amax(1)
+            assert torch.all(err <= 0.6 * step), k
+    nbytes = sum(v.numel() * v.element_size() for v in [*q.values(), *scales.values()])
+    half = sum(v.numel() * (2 if v.is_floating_point() else v.element_size()) for v in state.values())
+    assert nbytes < 0.7 * half  # 0.67 here: the tiny network's biases weigh more than a real one's (0.50)
+    save_checkpoint(tmp_path / "q.pt", kind="generator", model=state, config={}, int8=True)
+    loaded = load_checkpoint(tmp_path / "q.pt")["model"]
+    assert set(loaded) == set(state) and "int8_scales" not in load_checkpoint(tmp_path / "q.pt")
+    model = ProgramGenerator(TINY)
+    from img2prog.training.checkpoint import load_state
+
+    load_state(model, loaded)
+    for k in scales:
+        assert torch.equal(model.state_dict()[k], back[k].float()), k
+
+
 def test_ddp_two_processes(tmp_path, free_port):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(free_port),
            "-m", "img2prog.cli.main", "train", "generator", "--preset", "tiny", "--out", str(tmp_path), "--quiet"]
