@@ -25,7 +25,7 @@ from torch.nn import functional as F
 
 from img2prog.core import constants as C
 from img2prog.core.check import check_shape
-from img2prog.core.errors import CheckpointError, InputError
+from img2prog.core.errors import InputError
 from img2prog.core.precision import autocast
 from img2prog.training.image import ImageTrainConfig
 
@@ -234,14 +234,11 @@ class _ViewpointTask:
 
     def __init__(self, cfg: ViewpointTrainConfig, dev, progress: bool = False):
         from img2prog.data.image_batches import pack_rendered
-        from img2prog.training.image import _select, load_sketch
+        from img2prog.training.image import _select, sketch_feeding
 
         self.cfg, self.dev = cfg, dev
         self.model = ViewpointHead(cfg.model).to(dev)
-        self.sketch = load_sketch(cfg.sketch, device=dev) if cfg.sketch else None
-        if self.sketch is not None and self.sketch.cfg.size != cfg.model.size:
-            raise CheckpointError(f"{cfg.sketch}: makes {self.sketch.cfg.size}px sketches, "
-                                  f"the head takes {cfg.model.size}")
+        self.sketch = sketch_feeding(cfg.sketch, cfg.model.size, device=dev)
         self.train = pack_rendered(cfg.train_set, progress=progress)
         self.cams = set_cameras(cfg.train_set)
         self.val = pack_rendered(cfg.val_set, progress=progress) if cfg.val_set else None

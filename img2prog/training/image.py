@@ -281,9 +281,7 @@ class _VoxelTask(_ImageTask):
     def __init__(self, cfg: VoxelTrainConfig, dev, progress: bool = False):
         self.cfg, self.dev = cfg, dev
         self.model = VoxelHead(cfg.model).to(dev)
-        self.sketch = load_sketch(cfg.sketch, device=dev) if cfg.sketch else None
-        if self.sketch is not None and self.sketch.cfg.size != cfg.model.size:
-            raise CheckpointError(f"{cfg.sketch}: makes {self.sketch.cfg.size}px sketches, the head takes {cfg.model.size}")
+        self.sketch = sketch_feeding(cfg.sketch, cfg.model.size, device=dev)
         self._data(cfg, dev, progress)
 
     def _noisy(self, b, g):
@@ -343,6 +341,17 @@ def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False,
 
 
 # ---------------------------------------------------------------- loading
+def sketch_feeding(path, size: int, *, device=None) -> SketchEstimator | None:
+    """The sketch estimator at ``path`` whose predictions feed a head taking ``size`` px
+    sketches (None without a path); one of another size is a :class:`CheckpointError`."""
+    if not path:
+        return None
+    sketch = load_sketch(path, device=device)
+    if sketch.cfg.size != size:
+        raise CheckpointError(f"{path}: makes {sketch.cfg.size}px sketches, the head takes {size}")
+    return sketch
+
+
 def load_sketch(path, *, device=None) -> SketchEstimator:
     """A trained sketch estimator from a checkpoint, in eval mode."""
     from img2prog.training.checkpoint import load_model
