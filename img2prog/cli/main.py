@@ -83,6 +83,12 @@ def cmd_show(a) -> int:
         else:
             grids.append(v)
             titles.append(Path(p).stem)
+        shape = v.shape[-3:]
+        if len(set(shape)) != 1:
+            raise InputError(f"{p}: expected a cubic grid (N, N, N), got shape {tuple(shape)}")
+        if not v.any():  # a NaN grid reads as empty, as `metrics` reads it
+            raise InputError(f"{p}: expected at least one voxel on (>= 0.5, NaN counts as off), got an empty grid "
+                             f"of shape {tuple(v.shape)}")
     pics = [render_voxels(g, size=a.size) for g in grids]
     save_png(a.png, pics[0] if len(pics) == 1 and not a.titles else render_grid(pics, titles=titles, cols=a.cols))
     print(f"wrote {a.png} ({len(pics)} shape(s))")

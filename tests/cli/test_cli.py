@@ -68,6 +68,19 @@ def test_show_and_metrics(prog, tmp_path, capsys):
     assert set(m) == {"iou", "chamfer", "emd", "stable", "connected"}
 
 
+@pytest.mark.parametrize("grid, message", [
+    (np.full((32, 32, 32), np.nan, np.float32), "expected at least one voxel on (>= 0.5, NaN counts as off)"),
+    (np.ones((32, 16, 32), bool), "expected a cubic grid (N, N, N), got shape (32, 16, 32)"),
+])
+def test_show_refuses_grids_it_cannot_draw(grid, message, tmp_path, capsys):
+    np.save(tmp_path / "g.npy", grid)
+    capsys.readouterr()
+    assert main(["show", str(tmp_path / "g.npy"), "--png", str(tmp_path / "s.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("img2prog show: error: ") and message in err, err
+    assert not (tmp_path / "s.png").exists()
+
+
 @pytest.mark.parametrize("args, message", [
     (["execute", "{bad}", "--out", "{tmp}/o.npz"], "bad.prog:2:22: expected an integer, got 'x'"),
     (["execute", "{tmp}/missing.prog", "--out", "{tmp}/o.npz"], "missing.prog: no such file"),
