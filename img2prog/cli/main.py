@@ -169,7 +169,11 @@ def cmd_evaluate(a) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     dev = _device(a.device)
-    if a.what == "generator":
+    if a.what != "completion" and a.renders is not None:
+        raise InputError("--renders is an option of `evaluate completion`")
+    if a.what == "completion":
+        res = _evaluate_completion(a, dev)
+    elif a.what == "generator":
         from img2prog.inference import load_generators, second_of
         from img2prog.training.generator import evaluate_generator
 
@@ -207,6 +211,26 @@ def cmd_evaluate(a) -> int:
         if a.what == "generator":
             _progress_path(a.json).unlink(missing_ok=True)  # the result is written: nothing to resume
     return 0
+
+
+def _evaluate_completion(a, dev) -> dict:
+    """`evaluate completion --renders SET`: the completion generator alone on a rendered
+    set's image-stage pairs (the figure its training checks)."""
+    from img2prog.completion.pairs import build_pairs
+    from img2prog.completion.training import evaluate_completion
+    from img2prog.inference import load_generator, shipped_weights
+    from img2prog.reconstruct import ImageStage
+
+    if a.renders is None:
+        raise InputError("evaluate completion needs --renders SET (a rendered set, img2prog render-dataset)")
+    if not (Path(a.renders) / "dataset.json").is_file():
+        raise InputError(f"--renders {a.renders}: not a rendered set (no dataset.json)")
+    for opt in ("resume", "second", "no_second", "no_settle", "refine", "polish", "retry"):
+        if getattr(a, opt):
+            raise InputError(f"--{opt.replace('_', '-')} is an option of `evaluate generator`")
+    model = load_generator(a.weights or shipped_weights("completion"), device=dev)
+    pairs = build_pairs(a.renders, ImageStage.load(device=dev), progress=not a.quiet)
+    return {"renders": str(a.renders), **evaluate_completion(model, pairs, count=a.count, device=dev)}
 
 
 def _progress_path(json_path: Path) -> Path:
@@ -421,8 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
 
-    ev = sub.add_parser("evaluate", help="held-out evaluation of the generator or the neural executor")
-    ev.add_argument("what", choices=["generator", "executor"])
+    ev = sub.add_parser("evaluate", help="held-out evaluation of the generator, the neural executor or the "
+                                         "completion generator")
+    ev.add_argument("what", choices=["generator", "executor", "completion"])
+    ev.add_argument("--renders", type=Path, help="completion: a rendered set whose image-stage pairs are scored")
     ev.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     _second_options(ev, "generator: ")
     ev.add_argument("--count", type=int, help="held-out shapes (generator: 5000) or blocks (executor: 30000)")

@@ -93,3 +93,18 @@ def test_train_completion_from_the_command_line(rendered, tmp_path, capsys):
     code = main(["train", "sketch", "--preset", "tiny", "--out", str(tmp_path / "s"), "--train-set", str(rendered),
                  "--train-set", str(rendered), "--quiet"])
     assert code == 2 and "takes one set, got 2" in capsys.readouterr().err
+
+
+def test_evaluate_completion_from_the_command_line(rendered, tmp_path, capsys):
+    from img2prog.cli.main import main
+
+    capsys.readouterr()
+    assert main(["evaluate", "completion", "--renders", str(rendered), "--threads", "1", "--quiet",
+                 "--json", str(tmp_path / "c.json")]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["weights"] == "shipped" and res["count"] == 8
+    assert 0 <= res["iou"] <= 1 and 0 <= res["raw_iou"] <= 1 and set(res["by_category"]) == {"chair", "table"}
+    assert json.loads((tmp_path / "c.json").read_text()) == res
+    for args, message in ((["evaluate", "completion"], "needs --renders SET"),
+                          (["evaluate", "generator", "--renders", str(rendered)], "--renders is an option of")):
+        assert main(args) == 2 and message in capsys.readouterr().err
