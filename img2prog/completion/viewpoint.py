@@ -18,16 +18,14 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from img2prog.core import constants as C
 from img2prog.core.check import check_shape
 from img2prog.core.errors import InputError
 from img2prog.core.precision import autocast
-from img2prog.training.image import ImageTrainConfig
+from img2prog.training.image import ImageTrainConfig, _ImageTask
 
 __all__ = ["ViewpointConfig", "ViewpointHead", "ViewpointTrainConfig", "PRESETS", "set_cameras",
            "bin_centres", "angle_error", "azimuth_soft_label", "evaluate_viewpoint", "train_viewpoint",
@@ -229,33 +227,24 @@ def evaluate_viewpoint(head: ViewpointHead, pack: dict, cameras: torch.Tensor, *
 
 
 # ---------------------------------------------------------------- the task
-class _ViewpointTask:
+class _ViewpointTask(_ImageTask):
     kind = "viewpoint"
 
     def __init__(self, cfg: ViewpointTrainConfig, dev, progress: bool = False):
-        from img2prog.data.image_batches import pack_rendered
-        from img2prog.training.image import _select, sketch_feeding
+        from img2prog.training.image import sketch_feeding
 
         self.cfg, self.dev = cfg, dev
         self.model = ViewpointHead(cfg.model).to(dev)
         self.sketch = sketch_feeding(cfg.sketch, cfg.model.size, device=dev)
-        self.train = pack_rendered(cfg.train_set, progress=progress)
+        self._data(cfg, dev, progress)
         self.cams = set_cameras(cfg.train_set)
-        self.val = pack_rendered(cfg.val_set, progress=progress) if cfg.val_set else None
         self.val_cams = set_cameras(cfg.val_set) if cfg.val_set else None
         for name, pack, cams in (("train_set", self.train, self.cams), ("val_set", self.val, self.val_cams)):
             if pack is not None and len(cams) != len(pack["program"]):  # a stale pack cache
                 raise InputError(f"{name}: {len(cams)} cameras for {len(pack['program'])} packed samples")
-        self.rows = _select(self.train, cfg.categories)
 
     def batch(self, step: int, rank: int):
-        from img2prog.data.image_batches import image_batch
-
-        c = self.cfg
-        g = torch.Generator()
-        g.manual_seed(int(np.random.default_rng([c.seed, rank, step]).integers(0, 2 ** 62)))
-        idx = self.rows[torch.randint(len(self.rows), (c.batch,), generator=g)]
-        b = image_batch(self.train, idx, size=c.model.size, augment=c.augment, generator=g, device=self.dev)
+        idx, b, g = self.draw(step, rank)
         return b, self.cams[idx].to(self.dev), g
 
     def _input(self, b, g) -> torch.Tensor:
@@ -265,14 +254,7 @@ class _ViewpointTask:
         from img2prog.training.image import predict_sketch
 
         c = self.cfg
-        mask = b["mask"]
-        r = torch.rand(len(mask), generator=g).to(mask.device)[:, None, None, None]
-        grown, shrunk = F.max_pool2d(mask, 3, 1, 1), -F.max_pool2d(-mask, 3, 1, 1)
-        mask = torch.where(r < 0.25, grown, torch.where(r > 0.75, shrunk, mask))
-        depth = b["depth"] + c.depth_noise * torch.randn(b["depth"].shape, generator=g).to(mask.device)
-        normal = F.normalize(b["normal"] + c.normal_noise * torch.randn(b["normal"].shape, generator=g).to(mask.device),
-                             dim=1, eps=1e-6)
-        x = sketch_to_voxel_input(depth, normal, mask)
+        x = self._noisy(b, g)
         k = int(round(c.predicted_share * len(x))) if self.sketch is not None else 0
         if k:
             p = predict_sketch(self.sketch, b["rgb"][:k])

@@ -238,12 +238,30 @@ class _ImageTask:
         self.val = pack_rendered(cfg.val_set, progress=progress) if cfg.val_set else None
         self.rows = _select(self.train, cfg.categories)
 
-    def batch(self, step: int, rank: int):
+    def draw(self, step: int, rank: int):
+        """Batch ``step`` of rank ``rank``: its sample rows, the batch and its generator."""
         c = self.cfg
         g = torch.Generator()
         g.manual_seed(int(np.random.default_rng([c.seed, rank, step]).integers(0, 2 ** 62)))
         idx = self.rows[torch.randint(len(self.rows), (c.batch,), generator=g)]
-        return image_batch(self.train, idx, size=c.model.size, augment=c.augment, generator=g, device=self.dev), g
+        return idx, image_batch(self.train, idx, size=c.model.size, augment=c.augment, generator=g, device=self.dev), g
+
+    def batch(self, step: int, rank: int):
+        return self.draw(step, rank)[1:]
+
+    def _noisy(self, b, g):
+        """True sketches with the flaws of predicted ones: noise, a mask off by a pixel (the
+        voxel and viewpoint heads' inputs; ``cfg.depth_noise``, ``cfg.normal_noise``)."""
+        c = self.cfg
+        mask = b["mask"]
+        r = torch.rand(len(mask), generator=g).to(mask.device)
+        grown = F.max_pool2d(mask, 3, 1, 1)
+        shrunk = -F.max_pool2d(-mask, 3, 1, 1)
+        mask = torch.where((r < 0.25)[:, None, None, None], grown, torch.where((r > 0.75)[:, None, None, None], shrunk, mask))
+        depth = b["depth"] + c.depth_noise * torch.randn(b["depth"].shape, generator=g).to(mask.device)
+        normal = F.normalize(b["normal"] + c.normal_noise * torch.randn(b["normal"].shape, generator=g).to(mask.device),
+                             dim=1, eps=1e-6)
+        return sketch_to_voxel_input(depth, normal, mask)
 
     def evaluate(self):
         return None if self.val is None else self._evaluate(self.val)
@@ -283,19 +301,6 @@ class _VoxelTask(_ImageTask):
         self.model = VoxelHead(cfg.model).to(dev)
         self.sketch = sketch_feeding(cfg.sketch, cfg.model.size, device=dev)
         self._data(cfg, dev, progress)
-
-    def _noisy(self, b, g):
-        """True sketches with the flaws of predicted ones: noise, a mask off by a pixel."""
-        c = self.cfg
-        mask = b["mask"]
-        r = torch.rand(len(mask), generator=g).to(mask.device)
-        grown = F.max_pool2d(mask, 3, 1, 1)
-        shrunk = -F.max_pool2d(-mask, 3, 1, 1)
-        mask = torch.where((r < 0.25)[:, None, None, None], grown, torch.where((r > 0.75)[:, None, None, None], shrunk, mask))
-        depth = b["depth"] + c.depth_noise * torch.randn(b["depth"].shape, generator=g).to(mask.device)
-        normal = F.normalize(b["normal"] + c.normal_noise * torch.randn(b["normal"].shape, generator=g).to(mask.device),
-                             dim=1, eps=1e-6)
-        return sketch_to_voxel_input(depth, normal, mask)
 
     def loss(self, model, batch):
         from img2prog.losses.image import voxel_loss
