@@ -75,8 +75,7 @@ def run_demo(out: Path, *, seed: int = 0, pix3d: Path | None = None, progress: b
     if pix3d is not None:
         from img2prog.io.voxels import load_pix3d_entries
 
-        entries = [e for e in load_pix3d_entries(Path(pix3d) / "pix3d.json")
-                   if e.img == (Path(pix3d) / PIX3D_DEMO_PHOTO).resolve() or str(e.img).endswith(PIX3D_DEMO_PHOTO)]
+        entries = [e for e in load_pix3d_entries(Path(pix3d) / "pix3d.json") if str(e.img).endswith(PIX3D_DEMO_PHOTO)]
         items += [pix3d_item(e) for e in entries[:1]]
     else:
         log("demo: no Pix3D photo (../shared/data/pix3d not found; give --pix3d DIR)")
@@ -96,9 +95,9 @@ def run_demo(out: Path, *, seed: int = 0, pix3d: Path | None = None, progress: b
 
 def _rendered_items(root: Path, *, seed: int, progress: bool) -> list[dict]:
     """A template chair and table rendered as photos (one 256 px view each)."""
-    from img2prog.completion.compare import _render_inputs
+    from img2prog.completion.compare import render_items
     from img2prog.render.dataset import RenderSetConfig, write_render_set
 
     cfg = RenderSetConfig(("chair", "table"), 1, views=1, size=256, seed=C.DEMO_RENDER_SEED + seed)
     write_render_set(root, cfg, progress=progress)
-    return _render_inputs(root, None)
+    return render_items(root)

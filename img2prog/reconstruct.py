@@ -179,21 +179,28 @@ def reconstruct_prepared(stage: ImageStage, prepared: list[dict]) -> list[dict]:
              "image_size": p["image_size"]} for k, p in enumerate(prepared)]
 
 
-def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) -> np.ndarray:
-    """photo (the crop) | depth | normals | silhouette | voxels, one row."""
+def sketch_tiles(result: dict, *, tile: int = 256, title: str | None = None) -> tuple[list, list]:
+    """The crop, depth, normals and silhouette of a reconstruction as ``tile`` px pictures,
+    and their titles (the first tiles of every summary picture)."""
     import cv2
 
     from img2prog.vis.maps import depth_picture, mask_picture, normal_picture
-    from img2prog.vis.voxels import render_grid, render_voxels
 
     sil = result["silhouette"]
     tiles = [result["crop"], depth_picture(result["depth"], sil), normal_picture(result["normal"], sil),
              mask_picture(sil)]
     tiles = [cv2.resize(np.ascontiguousarray(t), (tile, tile), interpolation=cv2.INTER_NEAREST) for t in tiles]
+    return tiles, [title or "photo", "depth", "normals", f"silhouette ({result['mask_source']})"]
+
+
+def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) -> np.ndarray:
+    """photo (the crop) | depth | normals | silhouette | voxels, one row."""
+    from img2prog.vis.voxels import render_grid, render_voxels
+
+    tiles, names = sketch_tiles(result, tile=tile, title=title)
     occ = result["voxels"] >= 0.5
     tiles.append(render_voxels(occ) if occ.any() else np.full((tile, tile, 3), 255, np.uint8))
-    names = [title or "photo", "depth", "normals", f"silhouette ({result['mask_source']})", "voxels"]
-    return render_grid(tiles, titles=names, cols=5)
+    return render_grid(tiles, titles=names + ["voxels"], cols=5)
 
 
 def write_reconstruction(result: dict, out: str | os.PathLike, *, extra: dict | None = None) -> dict:

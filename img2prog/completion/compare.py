@@ -27,14 +27,16 @@ import numpy as np
 from img2prog.core import constants as C
 from img2prog.core.errors import InputError
 
-__all__ = ["compare_renders", "compare_pix3d", "compare_items", "pix3d_item", "PROGRESS_FILE"]
+__all__ = ["compare_renders", "compare_pix3d", "compare_items", "render_items", "pix3d_item", "PROGRESS_FILE"]
 
 PROGRESS_FILE = "compare-progress.jsonl"
 PIX3D = "Pix3D (Sun et al., CVPR 2018), CC BY 4.0"
 _PICTURE = 128  # side of each picture in the report
 
 
-def _render_inputs(root: Path, count: int | None) -> list[dict]:
+def render_items(root: Path, count: int | None = None) -> list[dict]:
+    """The first ``count`` views of a rendered set (all without it) as items of
+    :func:`compare_items` (their masks given, scored in the program frame)."""
     from img2prog.data.rendered import RenderedDataset
 
     ds = RenderedDataset(root)
@@ -261,7 +263,7 @@ def compare_renders(models, root: str | os.PathLike, out: str | os.PathLike, *, 
     root = Path(root)
     if not (root / "dataset.json").is_file():
         raise InputError(f"--renders {root}: not a rendered set (no dataset.json; make one with img2prog render-dataset)")
-    items = _render_inputs(root, count)
+    items = render_items(root, count)
     return compare_items(models, items, out, kind="renders", source=str(root), batch=batch, workers=workers,
                          resume=resume, progress=progress, log=log)
 

@@ -9,6 +9,7 @@ about 400 MB; they are cached in the set folder under a key of the image weights
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -67,7 +68,7 @@ def build_pairs(root: str | os.PathLike, stage, *, batch: int = 64, cache: bool 
     ds = RenderedDataset(root)
     if len(ds) == 0:
         raise InputError(f"{root}: the rendered set holds no samples")
-    key = model_digest(stage.head, __import__("hashlib").sha256(model_digest(stage.sketch).encode()))
+    key = model_digest(stage.head, hashlib.sha256(model_digest(stage.sketch).encode()))
     path = root / PAIRS_NAME
     if cache and path.is_file():
         try:

@@ -212,13 +212,10 @@ def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) 
     """crop | depth | normals | silhouette | raw | completed | outline over the photo, one row."""
     import cv2
 
-    from img2prog.vis.maps import depth_picture, mask_picture, normal_picture
+    from img2prog.reconstruct import sketch_tiles
     from img2prog.vis.voxels import render_grid, render_voxels
 
-    sil = result["silhouette"]
-    maps = [result["crop"], depth_picture(result["depth"], sil), normal_picture(result["normal"], sil),
-            mask_picture(sil)]
-    tiles = [cv2.resize(np.ascontiguousarray(t), (tile, tile), interpolation=cv2.INTER_NEAREST) for t in maps]
+    tiles, names = sketch_tiles(result, tile=tile, title=title)
     blank = np.full((tile, tile, 3), 255, np.uint8)
     raw = np.asarray(result["voxels"]) >= 0.5
     tiles.append(render_voxels(raw, size=tile) if raw.any() else blank)
@@ -228,8 +225,8 @@ def summary_picture(result: dict, *, tile: int = 256, title: str | None = None) 
                             cv2.resize(result["outline"].astype(np.uint8), (tile, tile), interpolation=cv2.INTER_NEAREST))
     tiles.append(over)
     sil_iou = result.get("silhouette_iou")
-    names = [title or "photo", "depth", "normals", f"silhouette ({result['mask_source']})", "raw voxels",
-             "completed (program)", "outline" + ("" if sil_iou is None else f" (silhouette IoU {sil_iou:.2f})")]
+    names += ["raw voxels", "completed (program)",
+              "outline" + ("" if sil_iou is None else f" (silhouette IoU {sil_iou:.2f})")]
     return render_grid(tiles, titles=names, cols=7)
 
 
