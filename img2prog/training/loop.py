@@ -35,13 +35,18 @@ def run(cfg, make_task, out: str | Path, *, resume: bool = False, device=None, p
         log=print) -> dict:
     """Set up the process group (DDP under torchrun), seed, build the task with
     ``make_task(device, progress)`` and :func:`fit` it; the process group is always shut down."""
-    from img2prog.training.distributed import init_distributed, shutdown
+    from img2prog.training.distributed import barrier, init_distributed, shutdown
 
     info = init_distributed(device)
     torch.manual_seed(cfg.seed)
     try:
         task = make_task(info.device, progress and info.main)
-        return fit(cfg, task, out, info=info, resume=resume, progress=progress, log=log)
+        result = fit(cfg, task, out, info=info, resume=resume, progress=progress, log=log)
+        # the ranks tear the process group down together: a rank leaving while rank 0 still
+        # evaluates and saves aborted now and then in gloo's teardown (SIGABRT, "terminate
+        # called without an active exception")
+        barrier(info)
+        return result
     finally:
         shutdown(info)
 
