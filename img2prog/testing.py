@@ -65,7 +65,7 @@ def held_out_shape(index: int, *, seed: int = C.EVAL_SEED):
     import torch
 
     from img2prog.data.programs import sample_blocks
-    from img2prog.executor.refine import settle_programs
+    from img2prog.search import settle_programs
     from img2prog.executor.symbolic import execute
 
     raw = sample_blocks({"table": 1.0, "chair": 1.0}, index + 1, [seed], settle=False)[0]

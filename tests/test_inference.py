@@ -163,7 +163,7 @@ def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
 
     from img2prog.core import constants as C
     from img2prog.inference import load_generator
-    from img2prog.models.generator import ProgramGenerator
+    from img2prog.search import decoding
     from img2prog.testing import held_out_shape
 
     model = load_generator()
@@ -173,7 +173,7 @@ def test_shipped_generator_retry_decodes_unrefined(monkeypatch):
     # the later steps find it too: every block retried, appending again, the prior's check
     monkeypatch.setattr(C, "RETRY_ALL_MIN_IOU", 2.0)
     monkeypatch.setattr(C, "PRIOR_RECHECK", False)
-    monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
+    monkeypatch.setattr(decoding, "_append_again", lambda model, target, blocks, **kw: blocks)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(C, "RETRY_UNREFINED", False)
     assert not torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
@@ -187,7 +187,7 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
 
     from img2prog.executor import execute
     from img2prog.inference import load_generator
-    from img2prog.models.generator import ProgramGenerator
+    from img2prog.search import decoding
     from img2prog.testing import held_out_shape
 
     from img2prog.core import constants as C
@@ -195,7 +195,7 @@ def test_shipped_generator_appends_again_after_refits(monkeypatch):
     model = load_generator()
     truth, target = held_out_shape(1590)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
-    monkeypatch.setattr(ProgramGenerator, "_append_again", lambda self, target, blocks, **kw: blocks)
+    monkeypatch.setattr(decoding, "_append_again", lambda model, target, blocks, **kw: blocks)
     # (the missed-part step from IoU 0.95 adds the bars as well; from 0.98 it does not)
     monkeypatch.setattr(C, "MISSED_MIN_IOU", 0.98)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
@@ -215,13 +215,13 @@ def test_shipped_generator_adds_missed_beams(monkeypatch, index, seed):
     from img2prog.inference import load_generator
     from img2prog.testing import held_out_shape
 
-    from img2prog.models.generator import ProgramGenerator
+    from img2prog.search import decoding
 
     model = load_generator()
     truth, target = held_out_shape(index, seed=seed)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     # the first missed-part step alone (the second pass over settled programs is another way)
-    monkeypatch.setattr(ProgramGenerator, "_settled_again", lambda self, target, blocks, **kw: blocks)
+    monkeypatch.setattr(decoding, "_settled_again", lambda model, target, blocks, **kw: blocks)
     assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
     monkeypatch.setattr(C, "MISSED_MIN_IOU", 1.1)
     got = model.infer(target, refine=6, polish=8, retry=4)["blocks"]
@@ -259,9 +259,9 @@ def test_shipped_generator_searches_settled_programs_again(monkeypatch):
     # part; 1326 of the fourth: beams whose loop steps along two axes, straightened when settled
     import torch
 
-    from img2prog.executor.refine import settle_programs
+    from img2prog.search import settle_programs
     from img2prog.inference import load_generator
-    from img2prog.models.generator import ProgramGenerator
+    from img2prog.search import decoding
     from img2prog.testing import held_out_shape
 
     model = load_generator()
@@ -273,7 +273,7 @@ def test_shipped_generator_searches_settled_programs_again(monkeypatch):
     # in the order decoded, then sorted: the same programs (what `evaluate generator` scores)
     unordered = model.infer(target, refine=6, polish=8, retry=4, order=False)["blocks"]
     assert torch.equal(settle_programs(unordered), got)
-    monkeypatch.setattr(ProgramGenerator, "_settled_again", lambda self, target, blocks, **kw: blocks)
+    monkeypatch.setattr(decoding, "_settled_again", lambda model, target, blocks, **kw: blocks)
     assert not torch.equal(model.infer(target[:1], refine=6, polish=8, retry=4)["blocks"], truth[:1])
 
 

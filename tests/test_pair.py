@@ -11,7 +11,8 @@ from img2prog.core import constants as C
 from img2prog.executor import execute
 from img2prog.inference import SECOND_GENERATOR, WEIGHTS_DIR, load_generator, load_generators, shipped_weights
 from img2prog.metrics.shape import iou_batch
-from img2prog.models.generator import GeneratorConfig, GeneratorPair, ProgramGenerator, exact_share
+from img2prog.models.generator import GeneratorConfig, GeneratorPair, ProgramGenerator
+from img2prog.search.prior_check import exact_share
 
 FULL = dict(refine=C.REFINE_SLOTS, polish=C.POLISH_ROUNDS, retry=C.RETRY_BLOCKS)
 

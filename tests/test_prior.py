@@ -144,7 +144,7 @@ def test_box_swaps_keep_the_box():
     import torch
 
     from img2prog.executor import execute
-    from img2prog.models.generator import _box_swaps
+    from img2prog.search.prior_check import _box_swaps
 
     b = torch.zeros(2, 10, 3, 8, dtype=torch.long)
     b[:, 0, 0] = torch.tensor([C.ID_TOP_RECTANGLE, 5, 0, 0, 1, 6, 12, 0])
@@ -179,8 +179,8 @@ def test_prior_check_unwrites_a_back_support_tilted_into_the_back():
 
     from img2prog.dsl import parse_program, to_blocks
     from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
-    from img2prog.models.generator import _box_swaps, exact_share
+    from img2prog.search import settle_programs
+    from img2prog.search.prior_check import _box_swaps, exact_share
 
     legs = ("Draw(Top, Rectangle, P=(-1, -2, 0), G=(3, 8, 10))\n"
             "For(2, Translation, u=(0, 15, 0))\n For(2, Translation, u=(0, 0, 19))\n"
@@ -275,8 +275,8 @@ def test_grows_push_parts_into_hidden_voxels():
     import torch
 
     from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
-    from img2prog.models.generator import _grows
+    from img2prog.search import settle_programs
+    from img2prog.search.prior_check import _grows
 
     read, label = _blocks(_DESK_AS_READ), _blocks(_DESK_LABEL)
     drawn = execute(label)
@@ -296,11 +296,12 @@ def test_prior_check_grows_a_part_the_network_cut_short():
 
     from img2prog.executor import execute
     from img2prog.models.generator import GeneratorConfig, ProgramGenerator
+    from img2prog.search.prior_check import reconsider
 
     model = ProgramGenerator(GeneratorConfig(channels=(4, 4, 8), feature=16, hidden=16, embed=4)).eval()
     read, label = _blocks(_DESK_AS_READ), _blocks(_DESK_LABEL)
     target = execute(label).unsqueeze(1).float()
-    got = model._reconsider(target, read, polish=C.POLISH_ROUNDS, settled=True)  # no decodings: no network
+    got = reconsider(model, target, read, polish=C.POLISH_ROUNDS, settled=True)  # no decodings: no network
     assert torch.equal(got, label)
 
 
@@ -312,8 +313,8 @@ def test_prior_check_merges_a_back_written_as_two():
 
     from img2prog.dsl import parse_program, to_blocks
     from img2prog.executor import execute
-    from img2prog.executor.refine import settle_programs
-    from img2prog.models.generator import _back_merges, exact_share
+    from img2prog.search import settle_programs
+    from img2prog.search.prior_check import _back_merges, exact_share
 
     chair = ("Draw(Top, Rectangle, P=(-9, -1, 0), G=(4, 5, 7))\nDraw(Support, Cuboid, P=(-11, -1, 0), G=(2, 1))\n"
              "Draw(Base, Circle, P=(-13, -1, 0), G=(2, 4))\nFor(2, Translation, u=(0, 0, 7))\n"

@@ -96,7 +96,7 @@ def complete_reconstructions(models: PhotoModels, recs: list[dict], *, evidence:
     if evidence and C.COMPLETION_POLISH_ROUNDS:
         # each decoding fitted to the raw grid with every part kept: faces move onto what
         # the voxel head saw, the parts it missed stay where the program put them
-        from img2prog.executor.refine import polish_programs
+        from img2prog.search import polish_programs
 
         raw = (prob >= 0.5).repeat_interleave(L, 0)
         fitted = polish_programs(raw, blocks.reshape(B * L, *blocks_shape), rounds=C.COMPLETION_POLISH_ROUNDS,

@@ -138,7 +138,7 @@ def evaluate_completion(model, pairs: dict, *, count: int | None = None, batch: 
     0.5), ``exact`` (program equal to the settled true one), per category too
     (``by_category``)."""
     from img2prog.data.sampling import CATEGORIES
-    from img2prog.executor.refine import settle_programs
+    from img2prog.search import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.metrics.shape import iou_batch
 

@@ -78,43 +78,43 @@ PRIOR_BONUS: float = 1e-6
 template would write it (ties keep the first candidate otherwise)."""
 POLISH_ROUNDS: int = 8
 """Default of ``--polish``: whole-program edits tried, one after another, per shape
-(:func:`img2prog.executor.refine.polish_programs`)."""
+(:func:`img2prog.search.polish_programs`)."""
 DROP_BONUS: float = 1e-6
 """Polishing scores a program with one block fewer this much higher: it wins ties
 (an IoU step of one voxel in a 32^3 grid is at least 3e-5)."""
 SIDESTEP_WIDTH: int = 8
 SIDESTEP_ROUNDS: int = 3
 """Sideways edits (the IoU kept) per shape that polishing left short, and the polish
-rounds after each (:func:`img2prog.executor.refine.sidestep_programs`)."""
+rounds after each (:func:`img2prog.search.sidestep_programs`)."""
 POLISH_REACH: int = 2
 """Polishing edits only parts within this many voxels of a wrong voxel."""
 BACK_REFIT: tuple[int, int, int, int] = (2, 3, 4, 2)
-"""The tilted-back refit's grid (:func:`img2prog.executor.refine.refit_backs`): bottom
+"""The tilted-back refit's grid (:func:`img2prog.search.refit_backs`): bottom
 face +-2, top face +-3, every tilt 0..4, a1 start +-2 (875 edits per back)."""
 LINE_REFIT: tuple[int, int, int] = (4, 1, 2)
-"""The segment refit's grid (:func:`img2prog.executor.refine.refit_lines`): the second end
+"""The segment refit's grid (:func:`img2prog.search.refit_lines`): the second end
 point +-4 along each axis (729 edits), then the first +-1 (27), and that twice."""
 LINE_REFIT_MIN_IOU: float = 0.8
 """Segments are refitted only in shapes drawn at least this well (a near miss: a spoke
 off); a real shape far from every program would pay about 1,500 edits a segment for
 little (0.37 s a Pix3D chair)."""
 SPOKE_REFIT_COPIES: tuple[int, ...] = (3, 4, 5, 6)
-"""The copies a star's loop of spokes is refitted with (:func:`img2prog.executor.refine.spoke_merges`:
+"""The copies a star's loop of spokes is refitted with (:func:`img2prog.search.spoke_merges`:
 the executor turns a segment's copies by 360 / clamp(n, 3, 6) degrees)."""
 SPOKE_REFIT_REACH: int = 1
 """Spokes starting within this many voxels (along each axis) of one another are one star's."""
 COLUMN_REFIT_MIN_IOU: float = 0.97
-"""Seat, support and base are refitted layer by layer (:func:`img2prog.executor.refine.refit_columns`)
+"""Seat, support and base are refitted layer by layer (:func:`img2prog.search.refit_columns`)
 only in shapes drawn at least this well: a thin support or base a voxel narrower or wider
 than what a network merged it into is worth a fraction of a percent of IoU."""
 MISSED_STAR_ENDS: int = 6
 """A missed star's first spoke is tried to each of this many missing voxels farthest from
-the column's axis on the lowest missing layer (:func:`img2prog.executor.refine.add_missed_stars`)."""
+the column's axis on the lowest missing layer (:func:`img2prog.search.add_missed_stars`)."""
 COLUMN_REFIT_REACH: int = 2
 """The column refit fits this many voxels above and below the column's parts as well."""
 
 LOOP_REFIT: tuple[int, int] = (5, 26)
-"""The loop refit's wraps (:func:`img2prog.executor.refine.refit_loops`): up to 5 copies,
+"""The loop refit's wraps (:func:`img2prog.search.refit_loops`): up to 5 copies,
 the copies spanning up to 26 voxels along one axis (318 wraps per part)."""
 LOOP_REFIT_MIN_IOU: float = 0.9
 """Parts are wrapped in loops only in shapes drawn at least this well (a copy missed)."""
@@ -130,7 +130,7 @@ on: starting the workers costs about 1.5 s, two batches of 64 template shapes' w
 (:func:`img2prog.inference.pool_size`)."""
 MISSED_MAX_VOXELS: int = 64
 MISSED_MIN_IOU: float = 0.9
-"""Inference adds a block for parts the program misses (:func:`img2prog.executor.refine.missed_parts`,
+"""Inference adds a block for parts the program misses (:func:`img2prog.search.missed_parts`,
 as each of ``MISSED_PART_IDS``) in shapes drawn at least ``MISSED_MIN_IOU`` well,
 nothing drawn outside them, at most ``MISSED_MAX_VOXELS`` voxels missing: small parts
 (a pair of one-voxel chair beams) that the network leaves out and no retry brings back
@@ -240,7 +240,7 @@ the other kept, through ``(s1 +- d, r1 + d)``."""
 VERTICAL_EXTENTS = frozenset(set(range(ID_LEG_CUBOID, ID_LINE)) | {ID_BACK_SUPPORT})
 """Statements whose first and fourth arguments are a vertical extent ``[h, h + t)``."""
 SETTLE_IDS = VERTICAL_EXTENTS
-"""Parts whose hidden top faces settling lowers (:func:`img2prog.executor.refine.lower_hidden_tops`)."""
+"""Parts whose hidden top faces settling lowers (:func:`img2prog.search.lower_hidden_tops`)."""
 SETTLE_ROUNDS: int = 16
 """At most this many voxels settling moves a hidden face or a face two parts share."""
 BLOCK_ORDER: tuple[int, ...] = (
@@ -249,10 +249,10 @@ BLOCK_ORDER: tuple[int, ...] = (
     ID_VERTICAL_BOARD, ID_HORIZONTAL_BAR, ID_CHAIR_BEAM, ID_BACK, ID_BACK_SUPPORT,
 )
 """The canonical order of blocks, by the part each draws
-(:func:`img2prog.executor.refine.sort_blocks`): top down, then legs, panels, bars, backs."""
+(:func:`img2prog.search.sort_blocks`): top down, then legs, panels, bars, backs."""
 SETTLE_GROW: int = 2
 """At most this many voxels settling widens a part to cover the top of a part it cuts
-(:func:`img2prog.executor.refine.lower_hidden_tops`)."""
+(:func:`img2prog.search.lower_hidden_tops`)."""
 SETTLE_PASSES: int = 3
 """Settling repeats its steps on the programs the last pass changed, at most this often
 (one step can bare a move for an earlier one)."""
@@ -263,7 +263,7 @@ write them so)."""
 SETTLE_CENTRED_END_IDS = CENTRED_A1_PANELS
 SETTLE_END_IN = frozenset({ID_BACK})
 """Panels (centred on a1) whose +a1 ends, hidden in a back, settling pulls back
-(:func:`img2prog.executor.refine.retract_hidden_ends`; the side faces of corner cuboids
+(:func:`img2prog.search.retract_hidden_ends`; the side faces of corner cuboids
 move in wherever hidden)."""
 
 DISC_RADIUS_SCALE: float = 1.01

@@ -25,7 +25,7 @@ def sample_blocks(weights: dict[str, float], count: int, seed, *,
     made again alone.
 
     With ``settle`` (the labels networks learn and are scored on) each program is put
-    in the canonical form of :func:`img2prog.executor.refine.settle_programs`: the
+    in the canonical form of :func:`img2prog.search.settle_programs`: the
     same shape, and of the programs drawing it the one inference writes.  A template
     samples, say, a base's thickness under a support of the same footprint, which no
     drawing shows; labels that keep it could not be matched by any method."""
@@ -45,7 +45,7 @@ def sample_blocks(weights: dict[str, float], count: int, seed, *,
     if settle and count:
         import torch
 
-        from img2prog.executor.refine import settle_programs
+        from img2prog.search import settle_programs
 
         out = settle_programs(torch.from_numpy(out)).numpy()
     return out, names

@@ -204,3 +204,11 @@ def blocks_to_labels(blocks) -> np.ndarray:
 def check_rows(x, name: str) -> None:
     if x.shape[-1] != C.ROW_WIDTH:
         raise ShapeError(f"{name}: expected rows of {C.ROW_WIDTH} values, got shape {tuple(x.shape)}")
+
+
+def mask_unused(blocks):
+    """(..., 3, 8) blocks with the argument slots their statements do not use set to 0
+    (a network writes a value in every slot)."""
+    blocks = blocks.clone()
+    blocks[..., 1:] *= arg_mask(blocks[..., 0]).long()
+    return blocks

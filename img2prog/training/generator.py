@@ -94,7 +94,7 @@ def evaluate_generator(model: ProgramGenerator, *, count: int = 5000, seed: int 
     from img2prog.data.programs import sample_blocks
     from img2prog.dsl.encoding import from_blocks
     from img2prog.dsl.text import format_program
-    from img2prog.executor.refine import settle_programs
+    from img2prog.search import settle_programs
     from img2prog.executor.symbolic import execute
     from img2prog.inference import infer_batches, pool_size
     from img2prog.io.progress import write_progress

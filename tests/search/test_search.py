@@ -4,17 +4,7 @@ import torch
 
 from img2prog.core import constants as C
 from img2prog.executor import execute
-from img2prog.executor.refine import (drop_hidden_blocks, merge_looped_boxes, merge_touching_copies, refit_lines, refit_loops, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts,
-                                      lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts,
-                                      merge_stacked_parts, polish_programs, raise_hidden_bottoms, raise_tilted_bottoms,
-                                      refine_blocks, split_bar_chains_at_legs,
-                                      refit_backs, retract_hidden_ends, settle_programs, sidestep_programs,
-                                      sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first,
-                                      trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts,
-                                      stand_legs_on_bars, straighten_steps, stack_ids_upward,
-                                      grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels,
-                                      seats_under_backs_as_tops, backs_between_posts_as_one,
-                                      retract_hidden_pair_ends, shrink_hidden_centred, widen_tops_on_supports)
+from img2prog.search import (drop_hidden_blocks, merge_looped_boxes, merge_touching_copies, refit_lines, refit_loops, thick_bars_as_sideboards, give_corners_to_a2_bars, grid_rear_posts, lower_hidden_tops, lower_shared_faces, merge_side_by_side_parts, merge_stacked_parts, polish_programs, raise_hidden_bottoms, raise_tilted_bottoms, refine_blocks, split_bar_chains_at_legs, refit_backs, retract_hidden_ends, settle_programs, sidestep_programs, sort_blocks, square_discs, square_hidden_rectangles, start_rotations_first, trim_hidden_copies, unwrap_single_loops, order_nested_steps, missed_parts, stand_legs_on_bars, straighten_steps, stack_ids_upward, grid_diagonal_copies, thin_supports_as_bases, seats_beside_arm_panels, seats_under_backs_as_tops, backs_between_posts_as_one, retract_hidden_pair_ends, shrink_hidden_centred, widen_tops_on_supports)
 from img2prog.metrics.shape import iou_batch
 
 
@@ -891,7 +881,7 @@ def test_polish_swaps_a_disc_and_a_square():
 def test_part_boxes_hold_every_voxel_the_part_draws():
     # the box tests that skip faces before executing rely on it (discs and tilted backs included)
     from img2prog.data.programs import sample_blocks
-    from img2prog.executor.refine import _tilted_bounds
+    from img2prog.search.common import _tilted_bounds
     from img2prog.executor.symbolic import unroll_blocks
 
     cats = {c: 1 for c in ("chair", "table", "bed", "bench", "sofa", "cabinet")}
@@ -1376,7 +1366,7 @@ EndFor"""
 def test_refit_bars_on_beams_opens_the_gap_a_panel_drew_over():
     # held-out chair 489 as a narrow generator pair read it: each arm (a bar on two beams)
     # as one panel over the gap between the beams; no face edit opens the gap
-    from img2prog.executor.refine import refit_bars_on_beams
+    from img2prog.search import refit_bars_on_beams
 
     label = settle_programs(_text(ARMED_CHAIR.format(arms=BARS_ON_BEAMS)))
     read = settle_programs(_text(ARM_PANELS.join(ARMED_CHAIR.split("{arms}"))))
@@ -1415,7 +1405,7 @@ Draw(Back, Cuboid, P=(-2, 0, -5), G=(15, 2, 10, 4))
 def test_missed_parts_take_two_rounds_for_two_parts():
     # held-out chair 2719 as a narrow generator pair read it: the arms' two front beams
     # and the back support left out (IoU 0.96), one part added a round
-    import img2prog.models.generator as G
+    import img2prog.search.decoding as G
 
     read = _text(SMALL_ARMS)
     label = _text(SMALL_ARMS + """For(2, Translation, u=(0, 0, 7))
@@ -1445,7 +1435,7 @@ EndFor
 def test_missed_parts_of_a_small_table_drawn_below_095():
     # held-out table 4105 of stream 27000003 as the budget pair read it: the pair of bars
     # under the top left out, which leaves a shape this small at IoU 0.94
-    import img2prog.models.generator as G
+    import img2prog.search.decoding as G
 
     read = _text(SMALL_TABLE)
     label = _text(SMALL_TABLE + "For(2, Translation, u=(0, 0, 16))\n"
@@ -1473,7 +1463,7 @@ Draw(Back, Cuboid, P=(-2, 5, -10), G=(14, 3, 20, 0))
 def test_tops_between_flanks_as_one_rectangle():
     # stream-4 chair 2401 as a narrow generator pair read it: the seat as a square and
     # its two a2 ends as a loop of bars beside it
-    from img2prog.executor.refine import tops_between_flanks_as_one
+    from img2prog.search import tops_between_flanks_as_one
 
     def prog(seat, flanks=""):
         return _text(FLANKED_SEAT.format(seat=seat, flanks=flanks))
@@ -1510,7 +1500,7 @@ Draw(Back, Cuboid, P=(0, 6, -8), G=(12, 2, 16, 2))
 def test_bars_between_beams_as_one_bar(loops):
     # stream-22 chair 3547 as the budget pair read it: each arm's bar a shorter bar
     # between two chair beams at its ends (and a lone arm of it, alike)
-    from img2prog.executor.refine import bars_between_beams_as_one
+    from img2prog.search import bars_between_beams_as_one
 
     def arms(bar, beams):
         if loops:
@@ -1606,7 +1596,7 @@ _SAME_PARTS = dict(
 
 @pytest.mark.parametrize("case", sorted(SAME_DRAWING))
 def test_settling_writes_readings_of_the_same_drawing_as_the_label(case):
-    import img2prog.executor.refine as R
+    import img2prog.search as R
 
     rule, label, read = SAME_DRAWING[case]
     label, read = (_text(x.format(**_SAME_PARTS)) for x in (label, read))
@@ -1635,7 +1625,7 @@ Draw(BackSupport, Cuboid, P=(-1, 6, -2), G=(3, 1, 4))
 def test_side_panels_up_to_the_seat_top_end_under_the_seat_rectangle():
     # stream-23 chair 955 as the budget pair read it: the seat a square between two
     # side panels standing up to its top face; the label's panels end under the seat
-    from img2prog.executor.refine import tops_between_flanks_as_one
+    from img2prog.search import tops_between_flanks_as_one
 
     label = _text(SIDEBOARD_SEAT.format(seat="Rectangle", r2=", 9", t=8))
     read = _text(SIDEBOARD_SEAT.format(seat="Square", r2="", t=10))
@@ -1665,7 +1655,7 @@ SIX_SPOKES = "For(6, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -
     "Draw(Leg, Line, P=(-12, 0, 0), G=(-12, -1, 7, 1))\n"
     "For(5, Rotation, k=1)\n  Draw(Leg, Line, P=(-12, -1, 0), G=(-12, -1, 7, 1))\nEndFor"])
 def test_refit_spokes_writes_a_star_as_one_loop(read):
-    from img2prog.executor.refine import refit_spokes, spoke_merges
+    from img2prog.search import refit_spokes, spoke_merges
 
     label = settle_programs(_text(STAR_CHAIR.format(spokes=SIX_SPOKES)))
     wrong = settle_programs(_text(STAR_CHAIR.format(spokes=read)))
@@ -1700,7 +1690,7 @@ Draw(Back, Cuboid, P=(-5, 3, -7), G=(18, 4, 14, 1))
     # seat, support and base one part (chair 279 of stream 22000003, alike)
     "Draw(Top, Square, P=(-13, 0, 0), G=(8, 7))"])
 def test_refit_columns_splits_merged_seat_support_and_base(read):
-    from img2prog.executor.refine import refit_columns
+    from img2prog.search import refit_columns
 
     label = settle_programs(_text(COLUMN_CHAIR.format(
         column="Draw(Top, Square, P=(-10, 0, 0), G=(5, 7))\nDraw(Support, Cylinder, P=(-11, 0, 0), G=(1, 6))\n"
@@ -1724,7 +1714,7 @@ def test_refit_rear_posts_writes_posts_as_rear_legs_under_a_wider_back():
     # held-out chair 913 of stream 36000003 as the budget pair read it: the rear legs and
     # the back's sides one pair of tall posts, a voxel thicker than the legs, beside a
     # back narrower by them
-    from img2prog.executor.refine import polish_programs, refit_rear_posts
+    from img2prog.search import polish_programs, refit_rear_posts
 
     bars = ("For(2, Translation, u=(0, 0, 19))\n  Draw(HorizontalBar, Cuboid, P=(-10, -7, -10), G=(1, {r}, 1))\n"
             "EndFor\nFor(2, Translation, u=(0, 15, 0))\n  Draw(HorizontalBar, Cuboid, P=(-10, -8, -9), G=(1, 1, 18))\n"
@@ -1788,7 +1778,7 @@ REFIT_READINGS = {
 def test_refits_write_held_out_readings_as_their_label(case):
     """A held-out shape as the budget pair read it: drawn with an IoU in [least, below),
     the refit turns the reading into the label, and leaves the label alone."""
-    import img2prog.executor.refine as R
+    import img2prog.search as R
 
     rule, least, below, program, truth, read = REFIT_READINGS[case]
     label = settle_programs(_text(program.format(x=truth)))
@@ -1814,7 +1804,7 @@ Draw(Back, Cuboid, P=(-3, 10, -11), G=(15, 2, 22, 0))
 def test_add_missed_stars_draws_a_star_of_thin_spokes_under_the_support():
     # held-out chair 1563 (stream 23000003) as the budget pair read it: no star, its
     # three spokes two groups of missing voxels no box fits
-    from img2prog.executor.refine import add_missed_stars, refit_lines
+    from img2prog.search import add_missed_stars, refit_lines
 
     star = "For(3, Rotation, k=1)\n  Draw(Leg, Line, P=(-10, 1, 0), G=(-11, -4, 5, 1))\nEndFor"
     label = settle_programs(_text(MISSED_STAR_CHAIR.format(star=star)))
@@ -1834,7 +1824,7 @@ def test_add_missed_stars_draws_a_star_of_thin_spokes_under_the_support():
 def test_refit_spokes_turns_a_star_written_from_its_second_spoke():
     # held-out chair 3683 (stream 24000003) as the budget pair read it, alike: the six
     # spokes drawn from the second, whose rounded copies are not the label's
-    from img2prog.executor.refine import refit_spokes, spoke_turns
+    from img2prog.search import refit_spokes, spoke_turns
 
     label = settle_programs(_text(STAR_CHAIR.format(spokes=SIX_SPOKES)))
     second = SIX_SPOKES.replace("G=(-12, -1, 7, 1)", "G=(-12, -7, 4, 1)")
