@@ -174,7 +174,9 @@ def test_prior_check_unwrites_a_back_support_tilted_into_the_back():
     # held-out shape 3347 of stream 33000003, read by the budget pair (1.67 CPU-hours) as
     # two tilted backs: the back support written as a back tilted by one whose shifted
     # layers the back above hides. Its leading box, as a back support, draws the same
-    # voxels, is plausible, and settles to the label.
+    # voxels, is plausible, and settles to the label. (The back above is 3 deep, not 2:
+    # from the odd a1 start 5, the reference's rint(g / t * k + s1) shifts the 6-layer
+    # back's exact half at layer 3, whose far voxel a 2-deep back above leaves seen.)
     import torch
 
     from img2prog.dsl import parse_program, to_blocks
@@ -187,7 +189,7 @@ def test_prior_check_unwrites_a_back_support_tilted_into_the_back():
             "  Draw(Leg, Cuboid, P=(-11, -10, -10), G=(10, 1, 1))\n EndFor\nEndFor\n"
             "For(2, Translation, u=(0, 0, 10))\n Draw(HorizontalBar, Cuboid, P=(5, -7, -6), G=(2, 12, 2))\nEndFor\n"
             "For(2, Translation, u=(0, 0, 19))\n Draw(HorizontalBar, Cuboid, P=(-8, -9, -10), G=(2, 14, 1))\nEndFor\n"
-            "Draw(Back, Cuboid, P=(5, 5, -7), G=(7, 2, 14, 4))\n")
+            "Draw(Back, Cuboid, P=(5, 5, -7), G=(7, 3, 14, 4))\n")
 
     def blocks(src):
         return torch.from_numpy(to_blocks(parse_program(src)))[None]
@@ -204,19 +206,19 @@ def test_prior_check_unwrites_a_back_support_tilted_into_the_back():
 
 
 @pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
-@pytest.mark.parametrize("index,seed", [(432, 4_000_003), (2024, 2_000_003), (3019, 2_000_003),
-                                        (4392, 5_000_003), (3161, 7_000_003), (1688, 11_000_003)])
+@pytest.mark.parametrize("index,seed", [(432, 4_000_003), (2024, 2_000_003),
+                                        (4392, 5_000_003), (3161, 7_000_003)])
 def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed):
     # held-out shape 432 of the fourth stream: a table's lockers, drawn exactly as side
     # boards of the same boxes, which no template writes; 2024 of the second: a back
     # written as a side board and its back support as a chair beam (two parts at once);
-    # 3019: a tilted back written as three (a block dropped, the back refitted); 4392 of
-    # the fifth: a 2 x 2 grid of chair beams written as a loop of beams and a loop of bars
-    # (plausible only once settled into one nested loop); 3161 of the seventh: a table's
-    # layer written as bars between its legs (no rewrite reaches it; a decoding with the
-    # network's second or third choice of a block's first token does; 7 of the sixth, a
-    # chair's arm panels written as beams, was here until settling wrote long beams as
-    # bars); 1688 of the eleventh: a part grown into voxels another draws (the growing stage)
+    # 4392 of the fifth: a 2 x 2 grid of chair beams written as a loop of beams and a
+    # loop of bars (plausible only once settled into one nested loop); 3161 of the
+    # seventh: a table's layer written as bars between its legs (no rewrite reaches it; a
+    # decoding with the network's second or third choice of a block's first token does;
+    # 7 of the sixth, a chair's arm panels written as beams, was here until settling
+    # wrote long beams as bars).  3019 of the second and 1688 of the eleventh were here
+    # too until backs were drawn as the reference rounds them: see the test below.
     import torch
 
     from img2prog.executor import execute
@@ -231,6 +233,26 @@ def test_shipped_generator_rewrites_parts_for_the_prior(monkeypatch, index, seed
     assert not torch.equal(other, truth) and torch.equal(execute(other), execute(truth))
     assert not load_prior().plausible(other)[0]
 
+
+
+@pytest.mark.skipif(not _SHIPPED, reason="no shipped generator weights")
+@pytest.mark.parametrize("index,seed", [(3019, 2_000_003), (1688, 11_000_003)])
+def test_shipped_generator_reads_the_label_without_the_prior_recheck(monkeypatch, index, seed):
+    # held-out shape 3019 of the second stream (a chair with a tilted back, once read as
+    # three backs, a block dropped, the back refitted) and 1688 of the eleventh (a part
+    # grown into voxels another draws): while tilted backs rounded rint(g * k / t) the
+    # generator needed the prior's recheck to read them as the labels; drawn as the
+    # reference rounds them, rint(g / t * k + s1), it reads the labels either way
+    import torch
+
+    from img2prog.inference import load_generator
+    from img2prog.testing import held_out_shape
+
+    model = load_generator()
+    truth, target = held_out_shape(index, seed=seed)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
+    monkeypatch.setattr(C, "PRIOR_RECHECK", False)
+    assert torch.equal(model.infer(target, refine=6, polish=8, retry=4)["blocks"], truth)
 
 def test_blocks_in_range_marks_the_blocks_outside():
     labels = _labels(10, 6)

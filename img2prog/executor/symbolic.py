@@ -369,18 +369,35 @@ def _kept(kind: tuple, rows: np.ndarray, draw) -> list:
 
 def _draw_backs(rows: np.ndarray, g: dict) -> np.ndarray:
     """(L, 8) tilted backs -> (L, N, N, words) their packed drawings: per a0 layer, the
-    a1 interval shifted by that layer's share of the tilt, by a2 interval."""
+    a1 interval shifted by that layer's share of the tilt, by a2 interval.
+
+    Exactly the reference's ``draw_tilt_back``: layer k of t (a0 = 16 + h + k) starts
+    its a1 interval at ``16 + rint(g / t * k + s1)``, in float64 and in that order, so
+    an exact half rounds to the even start (``s1`` is inside the rounding: with s1 odd a
+    half shift rounds up, with s1 even down); and a layer below the grid is not cut off
+    but drawn on a0 = 0 (the reference clamps the layer index), so a0 = 0 holds the
+    union of every layer at or below it."""
     x = g["x"]
     h, s1, t, r1, tilt = (rows[:, c].astype(np.float64) for c in (1, 2, 4, 5, 7))
     lo0 = C.CENTER + h
     layer = np.floor(x - lo0[:, None])  # k of each voxel layer
-    start = C.CENTER + s1[:, None] + np.round(tilt[:, None] * layer / np.maximum(t, 1)[:, None])  # (L, N)
+    amount = np.divide(tilt, t, out=tilt.copy(), where=t != 0)  # g / t (g when t = 0: no layers then)
+    start = C.CENTER + np.rint(amount[:, None] * layer + s1[:, None])  # (L, N)
     i1 = _voxel_bounds(np.stack([start, start + r1[:, None]], -1), x)  # (L, N, 2)
     i1[(x < lo0[:, None]) | (x >= (lo0 + t)[:, None])] = 0  # layers outside the back: empty
+    m1 = g["from"][i1[..., 0]] ^ g["from"][i1[..., 1]]  # (L, N, N) the a1 interval per a0 layer
+    below = np.flatnonzero((lo0 < 0) & (t > 0))
+    if below.size:  # layers k with a0 = 16 + h + k <= 0 all land on a0 = 0
+        first = x < 1  # the voxel layers of reference layer 0
+        for l in below.tolist():
+            k = np.arange(min(int(t[l]), 1 - int(lo0[l])), dtype=np.float64)
+            sk = C.CENTER + np.rint(amount[l] * k + s1[l])
+            ik = _voxel_bounds(np.stack([sk, sk + r1[l]], -1), x)  # (K, 2)
+            m1[l, first] |= np.bitwise_or.reduce(g["from"][ik[:, 0]] ^ g["from"][ik[:, 1]], axis=0)
     lo2 = C.CENTER + rows[:, 3]
     i2 = _voxel_bounds(np.stack([lo2, lo2 + rows[:, 6]], 1), x)
     bits2 = g["bits"][i2[:, 0]] ^ g["bits"][i2[:, 1]]  # (L, words)
-    return (g["from"][i1[..., 0]] ^ g["from"][i1[..., 1]])[..., None] & bits2[:, None, None, :]
+    return m1[..., None] & bits2[:, None, None, :]
 
 
 def _disc_mask(rows: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -242,7 +242,7 @@ for _kind, _ids in _COLUMN_KINDS.items():
 def _tilted_bounds(rows: torch.Tensor) -> torch.Tensor:
     """(B, R, 8) rows -> (B, R, 6) float64 boxes (:func:`row_bounds`): a disc's
     enclosing square, a tilted back's box widened along a1 to every layer's shift
-    (``round(tilt * k / t)`` lies between 0 and the tilt)."""
+    (``rint(tilt / t * k + s1) - s1`` lies between 0 and the tilt)."""
     from img2prog.executor.symbolic import row_bounds
 
     B, R = rows.shape[:2]

@@ -206,10 +206,11 @@ def _box_swaps(blocks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     tok = blocks[..., 0]
     rows = blocks.clone()
     tilted = (tok == C.ID_BACK) & (blocks[..., 7] != 0)
-    if bool(tilted.any()):  # its leading layers: round(tilt * k / t) == 0, as the executor shifts them
+    if bool(tilted.any()):  # its leading layers: rint(tilt / t * k + s1) == s1, as the executor shifts them
         t = rows[..., 4].clamp(min=1)
         layer = torch.arange(C.GRID_SIZE, device=blocks.device)
-        shift = torch.round(rows[..., 7, None].double() * layer / t[..., None].double())
+        s1 = rows[..., 2, None].double()
+        shift = torch.round(rows[..., 7, None].double() / t[..., None].double() * layer + s1) - s1
         lead = ((shift == 0) & (layer < t[..., None])).long().cumprod(-1).sum(-1)
         tilted &= (lead > 0) & (lead < rows[..., 4])
         rows[..., 4] = torch.where(tilted, lead, rows[..., 4])

@@ -56,7 +56,7 @@ def _back_grid(device) -> torch.Tensor:
 def refit_backs(target: torch.Tensor, blocks: torch.Tensor) -> torch.Tensor:
     """Refit the tilted backs of programs not drawing their target exactly.
 
-    A tilted back's layers shift by ``round(tilt * k / t)``: its tilt, height and
+    A tilted back's layers shift by ``rint(tilt / t * k + s1) - s1``: its tilt, height and
     bottom face have to change together (and the back support under it with the
     bottom face), which one-voxel edits cannot do without passing through worse
     drawings.  For every plain Back statement of such a shape, every edit of a small

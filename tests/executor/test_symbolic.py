@@ -46,13 +46,15 @@ def naive_row(grid: np.ndarray, row) -> None:
     elif sid == C.ID_SIDEBOARD:
         h, s1, s2, t, r1, r2 = a[:6]
         grid[sl(c + h, c + h + t), sl(c + s1 - r1, c + s1 + r1), sl(c + s2, c + s2 + r2)] = 1
-    elif sid == C.ID_BACK:
+    elif sid == C.ID_BACK:  # the reference's loop (see test_tilted_back.py)
         h, s1, s2, t, r1, r2, g = a
+        amount = g / t if t else g
         for k in range(max(t, 0)):
             layer = c + h + k
-            if 0 <= layer < N:
-                start = c + s1 + int(np.rint(g * k / t))
-                grid[layer, sl(start, start + r1), sl(c + s2, c + s2 + r2)] = 1
+            if layer >= N:
+                break
+            start = c + int(np.rint(amount * k + s1))  # s1 inside the rounding: halves go to even
+            grid[max(layer, 0), sl(start, start + r1), sl(c + s2, c + s2 + r2)] = 1  # below: on a0 = 0
     elif sid == C.ID_LINE:
         p1 = np.array(a[0:3]) + c
         p2 = np.array(a[3:6]) + c
@@ -284,8 +286,12 @@ def naive_scaled(rows, n: int) -> np.ndarray:
             grid |= on0 & (i1 >= lo1) & (i1 < hi1) & (i2 >= lo2) & (i2 < hi2)
         elif sid == C.ID_BACK:
             k = np.floor(i0 - h)  # the layer of each voxel
-            start = p1 + np.rint(g * k / max(t, 1))
+            amount = g / t if t else g
+            start = 16 + np.rint(amount * k + (p1 - 16))
             grid |= on0 & (i1 >= start) & (i1 < start + r1) & (i2 >= p2) & (i2 < p2 + r2)
+            for k in range(min(t, 1 - h)):  # layers at or below a0 = 0 all land on reference layer 0
+                start = 16 + np.rint(amount * k + (p1 - 16))
+                grid |= (i0 < 1) & (i1 >= start) & (i1 < start + r1) & (i2 >= p2) & (i2 < p2 + r2)
         elif sid == C.ID_LINE:
             a = np.array([h, p1, p2]) + 0.5
             e = np.array([16 + t, 16 + r1, 16 + r2]) + 0.5

@@ -348,14 +348,14 @@ EndFor
 """),
     "seats_under_backs": (
         """\
-Draw(Top, Rectangle, P=(-1, 1, 0), G=(1, 4, 7))
-Draw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))
-Draw(Back, Cuboid, P=(-1, 5, -7), G=(14, 2, 14, 1))
+Draw(Top, Rectangle, P=(-1, 0, 0), G=(1, 4, 7))
+Draw(Support, Cuboid, P=(-10, 1, 0), G=(9, 1))
+Draw(Back, Cuboid, P=(-1, 4, -7), G=(14, 2, 14, 1))
 """,
         """\
-Draw(Top, Rectangle, P=(-1, 2, 0), G=(1, 5, 7))
-Draw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))
-Draw(Back, Cuboid, P=(0, 5, -7), G=(13, 2, 14, 1))
+Draw(Top, Rectangle, P=(-1, 1, 0), G=(1, 5, 7))
+Draw(Support, Cuboid, P=(-10, 1, 0), G=(9, 1))
+Draw(Back, Cuboid, P=(0, 4, -7), G=(13, 2, 14, 1))
 """),
     "merge_looped_boxes": (
         """\

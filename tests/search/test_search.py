@@ -629,6 +629,9 @@ def test_tops_narrower_than_their_support_are_widened_where_the_ring_is_hidden()
     # held-out chair 1205 of the default stream (the session-26 budget pair): a seat one
     # voxel narrower than the support under it, off centre by one, whose missing ring the
     # side boards and back draw, against the label's one top down to the support's floor
+    # (the back's a1 start and depth moved from (3, 4) to (4, 3): with an odd start, the
+    # reference's rint(g / t * k + s1) shifts the 14-layer back's layer 7, an exact half,
+    # up, and the seat's back no longer draws as the label's 13-layer one)
     from img2prog.dsl.encoding import to_blocks
     from img2prog.dsl.text import parse_program
 
@@ -636,13 +639,13 @@ def test_tops_narrower_than_their_support_are_widened_where_the_ring_is_hidden()
         return torch.from_numpy(to_blocks(parse_program(text)))[None]
 
     rest = ("For(2, Translation, u=(0, 0, 10))\n  Draw(Sideboard, Cuboid, P=(-2, -1, -7), G=(9, 6, 4))\nEndFor\n"
-            "Draw(Back, Cuboid, P=(-2, 3, -7), G=(14, 4, 14, 1))\n")
+            "Draw(Back, Cuboid, P=(-2, 4, -7), G=(14, 3, 14, 1))\n")
     support = "Draw(Support, Cuboid, P=(-12, 0, 0), G=(10, 7))\n"
     seat = blocks("Draw(Top, Square, P=(-2, -1, 0), G=(1, 6))\n" + support + rest)
     wide = blocks("Draw(Top, Square, P=(-2, 0, 0), G=(1, 7))\n" + support + rest)
     label = blocks("Draw(Top, Square, P=(-12, 0, 0), G=(11, 7))\nFor(2, Translation, u=(0, 0, 10))\n"
                    "  Draw(Sideboard, Cuboid, P=(-1, -1, -7), G=(8, 6, 4))\nEndFor\n"
-                   "Draw(Back, Cuboid, P=(-1, 3, -7), G=(13, 4, 14, 1))\n")
+                   "Draw(Back, Cuboid, P=(-1, 4, -7), G=(13, 3, 14, 1))\n")
     assert torch.equal(execute(seat), execute(label)) and torch.equal(execute(wide), execute(label))
     assert torch.equal(widen_tops_on_supports(seat), wide)
     assert torch.equal(settle_programs(seat), label) and torch.equal(settle_programs(label), label)
@@ -1536,12 +1539,15 @@ SAME_DRAWING = {
         "Draw(Base, Circle, P=(-13, 0, 0), G=(2, 7))\n{arms}",
         "Draw(Top, Square, P=(-10, 0, 0), G=(5, 7))\nDraw(Support, Cylinder, P=(-13, 0, 0), G=(2, 7))\n"
         "Draw(Base, Square, P=(-11, 0, 0), G=(1, 6))\n{arms}"),
+    # (its back a layer shorter than the chair's, 12 and 13 layers for 13 and 14: from
+    # the odd a1 start 5, the reference's rint(g / t * k + s1) rounds the 14-layer back's
+    # exact half at layer 7 up, and the two backs would no longer draw alike)
     "a seat short of the back drawn down beside it (stream-26 chair 2513)": (
         "seats_under_backs",
         "Draw(Top, Rectangle, P=(-1, 2, 0), G=(1, 5, 7))\nDraw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))\n"
-        "Draw(Back, Cuboid, P=(0, 5, -7), G=(13, 2, 14, 1))",
+        "Draw(Back, Cuboid, P=(0, 5, -7), G=(12, 2, 14, 1))",
         "Draw(Top, Rectangle, P=(-1, 1, 0), G=(1, 4, 7))\nDraw(Support, Cuboid, P=(-10, 2, 0), G=(9, 1))\n"
-        "Draw(Back, Cuboid, P=(-1, 5, -7), G=(14, 2, 14, 1))"),
+        "Draw(Back, Cuboid, P=(-1, 5, -7), G=(13, 2, 14, 1))"),
     "four legs as a diagonal pair and two beams (stream-25 chair 2410)": (
         "grid_diagonal_copies",
         "Draw(Top, Square, P=(0, 0, 0), G=(2, 6))\nFor(2, Translation, u=(0, 11, 0))\n"

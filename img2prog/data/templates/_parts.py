@@ -88,7 +88,7 @@ def sideboard(h, s1, s2, t, r1, r2) -> Draw:
 
 
 def back(h, s1, s2, t, r1, r2, g) -> Draw:
-    """A tilted back: t layers from a0 = h, a1 from s1 (shifted by rint(g k / t)), depth r1."""
+    """A tilted back: t layers from a0 = h, layer k's a1 from rint(g / t * k + s1), depth r1."""
     return Draw("Back", "Cuboid", _i((h, s1, s2)), _i((t, r1, r2, g)))
 
 
@@ -197,7 +197,8 @@ def row_bbox(row) -> tuple[tuple[int, int, int], tuple[int, int, int]] | None:
         lo, hi = (h, lo1, lo2), (h + t, hi1, hi2)
     elif sid == C.ID_BACK:
         r1, r2, g = a[4], a[5], a[6]
-        shifts = [g] if t == 0 else [int(np.rint(g * k / t)) for k in range(t)]
+        # layer k starts at rint(g / t * k + s1), as the executor draws it (s1 inside the rounding)
+        shifts = [g] if t == 0 else [int(np.rint(g / t * k + a[1])) - a[1] for k in range(t)]
         lo, hi = (h, p1 + min(shifts), p2), (h + t, p1 + max(shifts) + r1, p2 + r2)
     else:
         return None
@@ -256,7 +257,8 @@ def place(program: Program, frame: str) -> tuple[Program, tuple[int, int, int]]:
 
     * ``"centred"``: the bounding box is centred on the grid on all three axes (an
       extent of ``e`` voxels starts at ``16 - e // 2``), as the reference's templates
-      and its ShapeNet voxelisation (bounding-box centred) do.
+      and its ShapeNet voxelisation (bounding-box centred) do; in a1, within half a
+      voxel where a tilted back's rounding leaves no exactly centred step (rare).
     * ``"floor"``: centred in a1 and a2, lowest voxel on layer a0 = 0.
     """
     if frame not in FRAMES:
@@ -265,4 +267,19 @@ def place(program: Program, frame: str) -> tuple[Program, tuple[int, int, int]]:
     d = [O - (hi[i] - lo[i]) // 2 - lo[i] for i in range(3)]
     if frame == "floor":
         d[0] = -lo[0]
-    return shift(program, d), tuple(d)
+    moved = shift(program, d)
+    # A tilted back's layer k starts at rint(g / t * k + s1), an exact half rounding to the
+    # even start, so an odd a1 step can move its shifted layers by one more or one less:
+    # then the a1 step is the one of d1 - 1, d1, d1 + 1 whose drawing is centred (or
+    # within half a voxel of it).
+    lo, hi = bbox(moved)
+    if lo[1] != O - (hi[1] - lo[1]) // 2:
+        best = None
+        for d1 in (d[1], d[1] - 1, d[1] + 1):
+            p = shift(program, (d[0], d1, d[2]))
+            lo, hi = bbox(p)
+            key = (lo[1] != O - (hi[1] - lo[1]) // 2, abs(lo[1] + hi[1] - 2 * O) > 1, abs(d1 - d[1]))
+            if best is None or key < best[0]:
+                best = key, p, d1
+        moved, d[1] = best[1], best[2]
+    return moved, tuple(d)

@@ -161,7 +161,10 @@ def _arms(rng, style, seat_top, e1, e2, geo):
         return [X.tr(2, (0, 0, du), X.sideboard(seat_top, bs1 - L, -ao, arm_h, L, aw))]
     # the bars run back to where the tilted back is at the bars' height
     k = seat_top + arm_h - bar_t - geo["h"]
-    reach = int(round(geo["tilt"] * max(k, 0) / geo["t"])) if geo["t"] else 0
+    # (layer k of the back starts at rint(tilt / t * k + s1), an exact half rounding to the
+    # even start; placing the chair may move s1 by an odd step, so the bars reach the
+    # farther of the two starts, floor(tilt * k / t + 1/2), and never stop short of it)
+    reach = (2 * geo["tilt"] * max(k, 0) + geo["t"]) // (2 * geo["t"]) if geo["t"] else 0
     bars = X.tr(2, (0, 0, du), X.bar(seat_top + arm_h - bar_t, front, -ao, bar_t, alen + reach, aw))
     bw = X.ri(rng, 1, 2)
     if style == "four_beams":

@@ -89,7 +89,7 @@ def raise_tilted_bottoms(blocks: torch.Tensor, *, size: int = C.GRID_SIZE, round
     begun inside the seat it stands on starts on it.
 
     :func:`raise_hidden_bottoms` moves one layer at a time, which re-rounds a tilted
-    back's per-layer shift ``rint(g * k / t)``; ``d`` layers off the bottom with
+    back's per-layer shift ``rint(g / t * k + s1) - s1``; ``d`` layers off the bottom with
     ``g * d / t`` whole keep every other layer where it was: ``h + d``, ``s1 + g*d/t``,
     ``t - d``, ``g - g*d/t`` (the same slope).  The largest such ``d`` that keeps the
     drawing is taken, so backs on one slope that differ in hidden layers only settle
