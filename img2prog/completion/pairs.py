@@ -33,7 +33,10 @@ def read_programs(root: str | os.PathLike, entries: list[dict]) -> tuple[torch.T
     rows: dict[str, int] = {}
     blocks, index = [], []
     for e in entries:
-        key = e["program"]
+        key = e.get("program")
+        if key is None:
+            raise InputError(f"{root}: sample {e['id']} is Pix3D model {e.get('pix3d_model')!r}, which has no "
+                             "program: expected a set of template programs (render-dataset without --pix3d)")
         if key not in rows:
             path = root / key
             try:

@@ -145,8 +145,12 @@ class RenderedDataset(Dataset):
         return self._meta[key]
 
     def program(self, k: int) -> str:
-        """The program text of sample ``k``."""
-        path = self.root / self.entries[k]["program"]
+        """The program text of sample ``k`` (a Pix3D sample has none: InputError)."""
+        entry = self.entries[k]
+        if entry.get("program") is None:
+            raise InputError(f"{self.root}: sample {entry['id']} is Pix3D model {entry.get('pix3d_model')!r}, "
+                             "which has no program: expected a template sample")
+        path = self.root / entry["program"]
         try:
             return path.read_text()
         except OSError:

@@ -46,6 +46,7 @@ from img2prog.core.errors import Img2ProgError, InputError, ShapeError
 __all__ = [
     "Pix3DEntry",
     "downsample",
+    "frame_box",
     "load_pix3d_entries",
     "load_shape",
     "load_voxels",
@@ -348,6 +349,21 @@ def _resample_axis_max(occ: np.ndarray, axis: int, n_out: int) -> np.ndarray:
     return (np.take(csum, ends, axis=axis) - np.take(csum, starts, axis=axis)) > 0
 
 
+def frame_box(occ: np.ndarray, *, size: int = GRID_SIZE,
+              longest: int = FRAME_LONGEST_SIDE) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where :func:`normalize_to_frame` puts a non-empty bool grid: ``(lo, ext, n_out,
+    start)``, all (3,) int64: the occupied box starts at index ``lo`` with extent
+    ``ext``; it becomes ``n_out`` voxels starting at ``start`` in the output.  So a
+    continuous point ``x`` of the input (voxel ``i`` spans ``[i, i + 1)``) lands at
+    ``start + (x - lo) * n_out / ext`` (per axis): what meshes of a real shape use to
+    match its voxels (:mod:`img2prog.render.pix3d`)."""
+    idx = np.argwhere(occ)
+    lo, hi = idx.min(axis=0), idx.max(axis=0)
+    ext = hi - lo + 1
+    n_out = np.maximum(1, np.floor(ext * longest / ext.max() + 0.5).astype(np.int64))
+    return lo, ext, n_out, (size - n_out) // 2
+
+
 def normalize_to_frame(voxels: Any, *, size: int = GRID_SIZE, longest: int = FRAME_LONGEST_SIDE,
                        margin: int = FRAME_MARGIN) -> np.ndarray:
     """Bring a real shape into the program frame (the reference's ShapeNet voxelisation).
@@ -380,15 +396,11 @@ def normalize_to_frame(voxels: Any, *, size: int = GRID_SIZE, longest: int = FRA
     if not occ.any():
         raise ShapeError(f"voxels: expected at least one occupied voxel, got an empty grid "
                          f"of shape {occ.shape}")
-    idx = np.argwhere(occ)
-    lo, hi = idx.min(axis=0), idx.max(axis=0)
-    crop = occ[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1]
-    ext = np.array(crop.shape)
-    n_out = np.maximum(1, np.floor(ext * longest / ext.max() + 0.5).astype(np.int64))
+    lo, ext, n_out, s = frame_box(occ, size=size, longest=longest)
+    crop = occ[lo[0]:lo[0] + ext[0], lo[1]:lo[1] + ext[1], lo[2]:lo[2] + ext[2]]
     for axis in range(3):
         crop = _resample_axis_max(crop, axis, int(n_out[axis]))
     out = np.zeros((size, size, size), dtype=bool)
-    s = (size - n_out) // 2
     out[s[0]:s[0] + n_out[0], s[1]:s[1] + n_out[1], s[2]:s[2] + n_out[2]] = crop
     return out
 

@@ -24,7 +24,10 @@ Camera placement: looking at ``target`` from ``distance`` along the unit vector
 ``(sin el, cos el cos az, cos el sin az)`` (world axes a0, a1, a2), up = +a0.  At
 azimuth 0, elevation 0 the camera sits on the +a1 side looking toward -a1, its
 right is +a2; azimuth turns it right-handedly about a0 (from +a1 toward +a2);
-elevation raises it.
+elevation raises it.  ``roll`` then turns the camera about its optical axis:
+``pose_gl = look_at(...) @ Rz(roll)`` (positive: the camera turns counter-clockwise
+as seen from behind it, so the picture's content turns clockwise).  Every stored
+matrix (``pose_gl``, ``extrinsics_cv``, ``view_rotation``) includes the roll.
 """
 from __future__ import annotations
 
@@ -41,7 +44,7 @@ from img2prog.core.errors import Img2ProgError, ShapeError
 __all__ = [
     "Camera", "sample_camera", "intrinsics", "look_at", "opengl_to_opencv", "opencv_to_opengl",
     "voxel_to_world", "world_to_voxel", "unproject", "project", "view_rotation", "rotate_voxels",
-    "CV_FROM_GL",
+    "CV_FROM_GL", "sample_photo_camera", "fov_from_focal", "focal_from_fov",
 ]
 
 CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -111,6 +114,7 @@ class Camera:
         target: (3,) world point the camera looks at.
         fov: horizontal field of view, degrees.
         width, height: picture size in pixels.
+        roll: degrees about the optical axis (module doc); 0 = the horizon level.
     """
 
     azimuth: float
@@ -120,6 +124,7 @@ class Camera:
     fov: float = C.RENDER_FOV_DEG
     width: int = C.RENDER_SIZE
     height: int = C.RENDER_SIZE
+    roll: float = 0.0
 
     def direction(self) -> np.ndarray:
         """Unit vector from the target toward the camera (world axes)."""
@@ -131,7 +136,11 @@ class Camera:
 
     @cached_property
     def _pose(self) -> np.ndarray:
-        return look_at(self.eye(), self.target)
+        pose = look_at(self.eye(), self.target)
+        if self.roll:
+            c, s = np.cos(np.radians(self.roll)), np.sin(np.radians(self.roll))
+            pose[:3, :2] = pose[:3, :2] @ np.array([[c, -s], [s, c]])
+        return pose
 
     def pose_gl(self) -> np.ndarray:
         """Camera-to-world 4x4, OpenGL axes (what pyrender takes)."""
@@ -150,14 +159,18 @@ class Camera:
         return 2.0 * np.arctan((self.height / 2.0) / self.K()[0, 0])
 
     def to_dict(self) -> dict:
-        """Everything a reader needs, as plain JSON-able lists."""
-        return {
+        """Everything a reader needs, as plain JSON-able lists (``roll_deg`` only when
+        the camera is rolled)."""
+        d = {
             "azimuth_deg": float(self.azimuth), "elevation_deg": float(self.elevation),
             "distance": float(self.distance), "target": [float(v) for v in self.target],
             "fov_deg": float(self.fov), "width": int(self.width), "height": int(self.height),
             "K": self.K().tolist(), "extrinsics_cv": self.extrinsics().tolist(),
             "pose_gl": self.pose_gl().tolist(), "view_rotation": view_rotation(self).tolist(),
         }
+        if self.roll:
+            d["roll_deg"] = float(self.roll)
+        return d
 
 
 def sample_camera(rng: np.random.Generator, *, size: int = C.RENDER_SIZE, diagonal: float = 1.0,
@@ -178,6 +191,58 @@ def sample_camera(rng: np.random.Generator, *, size: int = C.RENDER_SIZE, diagon
     jitter = rng.normal(0.0, target_jitter * diagonal, size=3)
     tgt = tuple(float(v) for v in np.asarray(target, np.float64) + jitter)
     return Camera(az, el, dist, tgt, float(fov), int(size), int(size))
+
+
+def fov_from_focal(focal_mm: float) -> float:
+    """Field of view (degrees) across the picture side of a 35 mm-equivalent focal length."""
+    from img2prog.render.styles import FILM_WIDTH_MM
+
+    return float(np.degrees(2.0 * np.arctan(FILM_WIDTH_MM / 2.0 / focal_mm)))
+
+
+def focal_from_fov(fov_deg: float) -> float:
+    """The 35 mm-equivalent focal length (mm) of a field of view across the picture side."""
+    from img2prog.render.styles import FILM_WIDTH_MM
+
+    return float(FILM_WIDTH_MM / 2.0 / np.tan(np.radians(fov_deg) / 2.0))
+
+
+def sample_photo_camera(rng: np.random.Generator, style, *, size: int, diagonal: float = 1.0,
+                        target: Any = (0.0, 0.0, 0.0),
+                        target_jitter: float = C.RENDER_TARGET_JITTER) -> tuple[Camera, dict]:
+    """A random view drawn like a photograph (a :class:`~img2prog.render.styles.RenderStyle`
+    with ``focal_mm`` set): azimuth uniform, elevation uniform in ``style.elevation``,
+    roll uniform in ``[-style.roll, style.roll]``, 35 mm-equivalent focal length uniform
+    in ``style.focal_mm``, distance ``diagonal`` x uniform(``style.distance_ratio``) x
+    ``tan(17 deg) / tan(fov / 2)``; with probability ``style.cut_share`` the view is
+    moved in its image plane by ``style.cut_shift`` x the half frame (at the target's
+    distance), in a random direction, so that the frame cuts the object.  Draws exactly
+    11 numbers from ``rng``.
+
+    Returns ``(camera, info)``, ``info = {"focal_mm", "cut"}`` (for the view's meta).
+    """
+    u = rng.uniform(size=8)
+    jitter = rng.normal(0.0, target_jitter * diagonal, size=3)
+    az = 360.0 * u[0]
+    el = style.elevation[0] + (style.elevation[1] - style.elevation[0]) * u[1]
+    roll = style.roll * (2.0 * u[2] - 1.0)
+    focal = style.focal_mm[0] + (style.focal_mm[1] - style.focal_mm[0]) * u[3]
+    fov = fov_from_focal(focal)
+    ratio = style.distance_ratio[0] + (style.distance_ratio[1] - style.distance_ratio[0]) * u[4]
+    dist = diagonal * ratio * np.tan(np.radians(C.RENDER_FOV_DEG) / 2) / np.tan(np.radians(fov) / 2)
+    tgt = np.asarray(target, np.float64) + jitter
+    cut = bool(u[5] < style.cut_share)
+    cam = Camera(float(az), float(el), float(dist), tuple(float(v) for v in tgt), fov, int(size), int(size),
+                 float(roll))
+    if cut:  # eye and target move together: the same rotation, the object off the axis
+        pose = cam.pose_gl()
+        phi = 2.0 * np.pi * u[6]
+        shift = (style.cut_shift[0] + (style.cut_shift[1] - style.cut_shift[0]) * u[7]) * dist * np.tan(
+            np.radians(fov) / 2)
+        tgt = tgt + shift * (np.cos(phi) * pose[:3, 0] + np.sin(phi) * pose[:3, 1])
+        cam = Camera(cam.azimuth, cam.elevation, cam.distance, tuple(float(v) for v in tgt), cam.fov,
+                     cam.width, cam.height, cam.roll)
+    return cam, {"focal_mm": float(focal), "cut": cut}
 
 
 def unproject(depth: Any, K: Any, extrinsics: Any, mask: Any | None = None) -> np.ndarray:  # noqa: N803

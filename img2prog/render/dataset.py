@@ -1,7 +1,11 @@
 """Rendered training sets: template programs -> pictures, depth, normals, masks, voxels.
 
 What a **sample** is: one view of one program.  A set of ``--count N`` programs per
-category, ``C`` categories and ``--views V`` holds ``N * C * V`` samples.
+category, ``C`` categories and ``--views V`` holds ``N * C * V`` samples.  The look is
+a named style (:mod:`img2prog.render.styles`: ``flat``, the default, or ``photo``);
+with ``pix3d`` the shapes are Pix3D train-half models instead of programs
+(:mod:`img2prog.render.pix3d`: up to N per category, no ``program.prog``; Pix3D: Sun et
+al., CVPR 2018, CC BY 4.0).
 
 Layout of a set folder (all files written to a temporary name, then renamed)::
 
@@ -23,9 +27,11 @@ Layout of a set folder (all files written to a temporary name, then renamed)::
         vNN_mask.png                (S, S) uint8 255 = object (exactly depth > 0)
 
 Determinism: program ``i`` of a category is ``sample_at(category, i, seed=seed)``;
-its materials come from ``default_rng([seed, c, i, 1])`` and view ``v`` (camera,
-lights, background, degradations) from ``default_rng([seed, c, i, 2, v])``, where
-``c`` is the category's position in :data:`img2prog.data.sampling.CATEGORIES`.
+its materials come from ``default_rng([seed, c, i, 1, *tag])`` and view ``v`` (camera,
+lights, background, degradations) from ``default_rng([seed, c, i, 2, v, *tag])``, where
+``c`` is the category's position in :data:`img2prog.data.sampling.CATEGORIES` and
+``tag`` is empty for the flat style, ``[style.stream]`` for another, then ``1000``
+(:data:`PIX3D_STREAM`) appended for a Pix3D set.
 So every file depends only on (seed, category, i, v, size, options) -- not on
 workers, shards, order or the other categories -- and the same seed gives
 byte-identical files on one machine (PNG and .npy encodings hold no timestamps;
@@ -44,7 +50,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import KW_ONLY, asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +69,8 @@ INDEX_FILE = "index.jsonl"
 MAPS = ("rgb", "depth", "normal", "mask")
 _MAX_SIZE = 1024
 _MIN_SIZE = 16
+PIX3D_STREAM = 1000
+"""Appended to the random streams' keys of a Pix3D set (after the style's ``stream``)."""
 
 
 @dataclass(frozen=True)
@@ -72,14 +80,24 @@ class RenderSetConfig:
     categories: tuple[str, ...]
     count: int
     views: int = 5
-    size: int = C.RENDER_SIZE
+    size: int | None = None
     seed: int = 0
     jitter: bool = False
     backgrounds: tuple[str, ...] = ("plain", "gradient", "photo", "texture")
+    _: KW_ONLY
+    style: str = "flat"
+    pix3d: str | None = None
+    pix3d_models: tuple[str, ...] | None = None
 
     def __post_init__(self):
         from img2prog.data.sampling import CATEGORIES
         from img2prog.render.scene import BACKGROUND_KINDS
+        from img2prog.render.styles import get_style
+
+        style = get_style(self.style)
+        object.__setattr__(self, "style", style.name)
+        if self.size is None:
+            object.__setattr__(self, "size", style.size)
 
         cats = tuple(self.categories)
         if not cats:
@@ -104,9 +122,27 @@ class RenderSetConfig:
                                 f"{', '.join(BACKGROUND_KINDS)}")
         object.__setattr__(self, "backgrounds", bgs)
         object.__setattr__(self, "jitter", bool(self.jitter))
+        if style.backgrounds != "mixed" and bgs != BACKGROUND_KINDS:
+            raise Img2ProgError(f"backgrounds: style {style.name!r} draws its own; expected the default "
+                                f"{','.join(BACKGROUND_KINDS)}, got {','.join(bgs)}")
+        if self.pix3d_models is not None and self.pix3d is None:
+            raise Img2ProgError("pix3d_models: expected a Pix3D folder (pix3d) too, got none")
+        if self.pix3d is not None:
+            object.__setattr__(self, "pix3d", str(self.pix3d))
+            if self.pix3d_models is not None:
+                object.__setattr__(self, "pix3d_models", tuple(self.pix3d_models))
+            self.pix3d_selection()  # refuses test-half models here, before anything is written
+
+    def pix3d_selection(self) -> dict[str, tuple[str, ...]]:
+        """``{category: (Pix3D model, ...)}`` of a Pix3D set (train half only)."""
+        from img2prog.render.pix3d import select_models
+
+        return select_models(self.pix3d, self.categories, self.count, self.pix3d_models)
 
     @property
     def programs(self) -> int:
+        if self.pix3d is not None:
+            return len(program_units(self))
         return self.count * len(self.categories)
 
     @property
@@ -114,8 +150,17 @@ class RenderSetConfig:
         return self.programs * self.views
 
     def to_dict(self) -> dict:
+        """The config as ``dataset.json`` holds it; the new options only when not at their
+        defaults, so that sets of the original options keep their bytes."""
         d = asdict(self)
         d["categories"], d["backgrounds"] = list(self.categories), list(self.backgrounds)
+        if self.style == "flat":
+            del d["style"]
+        for k in ("pix3d", "pix3d_models"):
+            if d[k] is None:
+                del d[k]
+        if d.get("pix3d_models") is not None:
+            d["pix3d_models"] = list(d["pix3d_models"])
         return d
 
 
@@ -131,9 +176,13 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def program_units(cfg: RenderSetConfig) -> list[tuple[int, str, int]]:
-    """All programs of the set as ``(g, category, i)`` in ``g`` order."""
+    """All programs (or Pix3D models) of the set as ``(g, category, i)`` in ``g`` order
+    (a Pix3D category with fewer than ``count`` train models leaves gaps in ``g``)."""
     n = len(cfg.categories)
-    return [(i * n + c, cat, i) for i in range(cfg.count) for c, cat in enumerate(cfg.categories)]
+    have = ({c: len(v) for c, v in cfg.pix3d_selection().items()} if cfg.pix3d is not None
+            else dict.fromkeys(cfg.categories, cfg.count))
+    return [(i * n + c, cat, i) for i in range(cfg.count) for c, cat in enumerate(cfg.categories)
+            if i < have[cat]]
 
 
 def shard_units(cfg: RenderSetConfig, shard: int = 0, shards: int = 1) -> list[tuple[int, str, int]]:
@@ -145,12 +194,15 @@ def program_dir(category: str, index: int) -> str:
     return f"{category}/{index:06d}"
 
 
-def sample_files(category: str, index: int, view: int) -> dict[str, str]:
-    """Paths (relative to the set folder) of one sample's files."""
+def sample_files(category: str, index: int, view: int, *, program: bool = True) -> dict[str, str]:
+    """Paths (relative to the set folder) of one sample's files (``program=False``: a
+    Pix3D model, which has no ``program.prog``)."""
     d = program_dir(category, index)
     files = {m: f"{d}/v{view:02d}_{m}.png" for m in MAPS}
     files.update(voxels=f"{d}/voxels.npy", view_voxels=f"{d}/view_voxels.npy",
                  program=f"{d}/program.prog", meta=f"{d}/meta.json")
+    if not program:
+        del files["program"]
     return files
 
 
@@ -180,35 +232,64 @@ def _cat_id(category: str) -> int:
 
 
 # ----------------------------------------------------------------- rendering
-def _render_views(renderer, program, shape_rng, view_rngs, *, size: int, backgrounds, jitter: bool):
+def _render_views(renderer, program, shape_rng, view_rngs, *, size: int, backgrounds, jitter: bool,
+                  style: str = "flat"):
     """Render the views of one program -> (meta dict, canonical voxels, list of view dicts)."""
     from img2prog.executor.symbolic import execute, unroll
-    from img2prog.render.camera import rotate_voxels, sample_camera, view_rotation
-    from img2prog.render.scene import (composite, degrade, encode_depth, encode_normals,
-                                       sample_background, sample_lights, sample_materials,
-                                       shape_parts)
+    from img2prog.render.scene import shape_parts
 
     parts = shape_parts(unroll(program))
-    mode, materials = sample_materials(shape_rng, [p[0] for p in parts])
+    return _render_shape(renderer, parts, lambda: execute([program])[0].cpu().numpy().astype(bool), shape_rng,
+                         view_rngs, size=size, backgrounds=backgrounds, jitter=jitter, style=style)
+
+
+def _render_shape(renderer, parts, canonical, shape_rng, view_rngs, *, size: int, backgrounds, jitter: bool,
+                  style: str):
+    """Render the views of one shape (``parts`` as :func:`shape_parts` gives them,
+    ``canonical`` its voxels or a function making them) in ``style``."""
+    from img2prog.render.camera import rotate_voxels, sample_camera, sample_photo_camera, view_rotation
+    from img2prog.render.scene import (composite, degrade, encode_depth, encode_normals, sample_lights,
+                                       sample_materials, sample_point_lights)
+    from img2prog.render.styles import FLAT, get_style
+
+    st = get_style(style)
+    if st.materials == "textured":
+        from img2prog.render.materials import sample_textured_materials
+
+        mode, materials = sample_textured_materials(shape_rng, [p[0] for p in parts])
+    else:
+        mode, materials = sample_materials(shape_rng, [p[0] for p in parts])
     renderer.set_shape(parts, materials)
     lo, hi = renderer.bounds
     diagonal, centre = float(np.linalg.norm(hi - lo)), 0.5 * (lo + hi)
-    canonical = execute([program])[0].cpu().numpy().astype(bool)
+    canonical = canonical() if callable(canonical) else canonical
     views = []
     for rng in view_rngs:
-        cam = sample_camera(rng, size=size, diagonal=diagonal, target=centre)
-        lighting = sample_lights(rng, cam)
-        background, bg_info = sample_background(rng, size, backgrounds)
+        extra = {}
+        if st.focal_mm is None:
+            cam = sample_camera(rng, size=size, diagonal=diagonal, target=centre, elevation=st.elevation,
+                                distance_ratio=st.distance_ratio)
+        else:
+            cam, extra["camera_draw"] = sample_photo_camera(rng, st, size=size, diagonal=diagonal, target=centre)
+        if st.lights == "point":  # the ambient term follows the background: draw it first
+            background, bg_info = _sample_background(rng, size, st, backgrounds)
+            lighting = sample_point_lights(rng, cam, background, centre=centre, diagonal=diagonal,
+                                           count=st.point_lights)
+        else:  # flat: camera, lights, background, as sets always drew them
+            lighting = sample_lights(rng, cam)
+            background, bg_info = _sample_background(rng, size, st, backgrounds)
         rgba, depth, normals = renderer.render(cam, lighting)
         rgb = composite(rgba, background)
         if jitter:
             rgb = degrade(rgb, rng)
         mask = depth > 0
+        if st != FLAT:
+            extra["truncated"] = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
         views.append({
             "rgb": rgb, "depth": encode_depth(depth), "normal": encode_normals(normals, mask),
             "mask": (mask * 255).astype(np.uint8),
             "view_voxels": rotate_voxels(canonical, view_rotation(cam)),
-            "meta": {"camera": cam.to_dict(), "lighting": lighting.to_dict(), "background": bg_info},
+            "meta": {"camera": cam.to_dict(), "lighting": lighting.to_dict(), "background": bg_info, **extra},
         })
     meta = {
         "materials": {"mode": mode, "parts": {k: m.to_dict() for k, m in sorted(materials.items())}},
@@ -217,15 +298,27 @@ def _render_views(renderer, program, shape_rng, view_rngs, *, size: int, backgro
     return meta, canonical, views
 
 
+def _sample_background(rng, size: int, style, backgrounds):
+    if style.backgrounds == "photo":
+        from img2prog.render.backgrounds import sample_photo_background
+
+        return sample_photo_background(rng, size, style)
+    from img2prog.render.scene import sample_background
+
+    return sample_background(rng, size, backgrounds)
+
+
 def _write_program(root: Path, rel: str, program, meta: dict, canonical, views) -> None:
-    """All files of one program; meta.json last (its presence marks the program done)."""
+    """All files of one program (``program`` None: a Pix3D model, no program.prog);
+    meta.json last (its presence marks the program done)."""
     from img2prog.dsl.text import format_program
 
     folder = root / rel
     for v, view in enumerate(views):
         for m in MAPS:
             atomic_write_bytes(folder / f"v{v:02d}_{m}.png", _png(view[m]))
-    atomic_write_text(folder / "program.prog", format_program(program) + "\n")
+    if program is not None:
+        atomic_write_text(folder / "program.prog", format_program(program) + "\n")
     atomic_write_bytes(folder / "voxels.npy", _npy(canonical))
     atomic_write_bytes(folder / "view_voxels.npy", _npy(np.stack([v["view_voxels"] for v in views])))
     meta = dict(meta)
@@ -235,16 +328,36 @@ def _write_program(root: Path, rel: str, program, meta: dict, canonical, views) 
 
 def _render_unit(renderer, cfg: RenderSetConfig, root: Path, category: str, index: int) -> None:
     from img2prog.data.sampling import sample_at
+    from img2prog.render.styles import get_style
 
-    program, pmeta = sample_at(category, index, seed=cfg.seed)
     c = _cat_id(category)
-    shape_rng = np.random.default_rng([cfg.seed, c, index, 1])
-    view_rngs = [np.random.default_rng([cfg.seed, c, index, 2, v]) for v in range(cfg.views)]
+    stream = get_style(cfg.style).stream
+    tag = ([stream] if stream else []) + ([PIX3D_STREAM] if cfg.pix3d is not None else [])
+    shape_rng = np.random.default_rng([cfg.seed, c, index, 1, *tag])
+    view_rngs = [np.random.default_rng([cfg.seed, c, index, 2, v, *tag]) for v in range(cfg.views)]
+    if cfg.pix3d is not None:
+        _render_pix3d_unit(renderer, cfg, root, category, index, shape_rng, view_rngs)
+        return
+    program, pmeta = sample_at(category, index, seed=cfg.seed)
     meta, canonical, views = _render_views(renderer, program, shape_rng, view_rngs, size=cfg.size,
-                                           backgrounds=cfg.backgrounds, jitter=cfg.jitter)
+                                           backgrounds=cfg.backgrounds, jitter=cfg.jitter, style=cfg.style)
     meta.update(category=category, index=index, seed=cfg.seed, template=pmeta["template"],
                 variant=pmeta["variant"], depth_scale=C.RENDER_DEPTH_SCALE, size=cfg.size)
     _write_program(root, program_dir(category, index), program, _jsonable(meta), canonical, views)
+
+
+def _render_pix3d_unit(renderer, cfg: RenderSetConfig, root: Path, category: str, index: int,
+                       shape_rng, view_rngs) -> None:
+    from img2prog.render.pix3d import PIX3D_CITATION, pix3d_shape
+
+    name = cfg.pix3d_selection()[category][index]
+    parts, canonical = pix3d_shape(cfg.pix3d, name)
+    meta, canonical, views = _render_shape(renderer, parts, canonical, shape_rng, view_rngs, size=cfg.size,
+                                           backgrounds=cfg.backgrounds, jitter=cfg.jitter, style=cfg.style)
+    meta.update(category=category, index=index, seed=cfg.seed, template="pix3d", variant=None,
+                pix3d={"model": name, "source": PIX3D_CITATION, "half": "train"},
+                depth_scale=C.RENDER_DEPTH_SCALE, size=cfg.size)
+    _write_program(root, program_dir(category, index), None, _jsonable(meta), canonical, views)
 
 
 def _jsonable(x: Any):
@@ -276,7 +389,7 @@ def _unit_done(root: Path, cfg: RenderSetConfig, category: str, index: int) -> d
     if len(meta.get("views", ())) != cfg.views or meta.get("size") != cfg.size:
         return None
     for v in range(cfg.views):
-        if not all((root / p).is_file() for p in sample_files(category, index, v).values()):
+        if not all((root / p).is_file() for p in sample_files(category, index, v, program=cfg.pix3d is None).values()):
             return None
     return meta
 
@@ -337,6 +450,15 @@ def _prepare_out(out: Path, cfg: RenderSetConfig) -> None:
     want = {"format": "img2prog-rendered-set", "version": C.RENDER_FORMAT_VERSION, "config": cfg.to_dict(),
             "programs": cfg.programs, "samples": cfg.samples, "maps": list(MAPS),
             "depth_scale": C.RENDER_DEPTH_SCALE, "conventions": _CONVENTIONS}
+    if cfg.style != "flat":
+        from img2prog.render.styles import get_style
+
+        want["style"] = get_style(cfg.style).to_dict()
+    if cfg.pix3d is not None:
+        from img2prog.render.pix3d import PIX3D_CITATION, split_digest
+
+        want["pix3d"] = {"source": PIX3D_CITATION, "half": "train", "split_sha1": split_digest(cfg.pix3d),
+                         "models": {c: list(v) for c, v in cfg.pix3d_selection().items()}}
     path = out / DATASET_FILE
     if path.exists():
         try:
@@ -372,7 +494,9 @@ _CONVENTIONS = {
 def _index_entry(cfg: RenderSetConfig, g: int, category: str, index: int, view: int, meta: dict) -> dict:
     entry = {"id": g * cfg.views + view, "category": category, "index": index, "view": view,
              "template": meta.get("template")}
-    entry.update(sample_files(category, index, view))
+    entry.update(sample_files(category, index, view, program=cfg.pix3d is None))
+    if cfg.pix3d is not None:
+        entry["pix3d_model"] = meta["pix3d"]["model"]
     return entry
 
 
@@ -478,21 +602,21 @@ def write_render_set(out: str | os.PathLike, cfg: RenderSetConfig, *, shard: tup
 # ----------------------------------------------------------------- one program
 def render_program_views(program, out: str | os.PathLike, *, views: int = 8, size: int = 256, seed: int = 0,
                          backgrounds: Sequence[str] = ("plain", "gradient", "photo", "texture"),
-                         jitter: bool = False) -> dict:
+                         jitter: bool = False, style: str = "flat") -> dict:
     """Render ``views`` random views of one program into ``out`` for a person to look at:
     the same files as a set's program folder plus ``sheet.png`` (one row per view:
     RGB | depth | normals | mask).  View ``v`` uses ``default_rng([seed, 2, v])``."""
     from img2prog.render.scene import ShapeRenderer
     from img2prog.vis.voxels import render_grid, save_png
 
-    cfg = RenderSetConfig(("chair",), 1, views, size, seed, jitter, tuple(backgrounds))  # validates
+    cfg = RenderSetConfig(("chair",), 1, views, size, seed, jitter, tuple(backgrounds), style=style)  # validates
     root = _out_folder(Path(out))
     renderer = ShapeRenderer(cfg.size)
     try:
         meta, canonical, rendered = _render_views(
             renderer, program, np.random.default_rng([cfg.seed, 1]),
             [np.random.default_rng([cfg.seed, 2, v]) for v in range(cfg.views)],
-            size=cfg.size, backgrounds=cfg.backgrounds, jitter=cfg.jitter)
+            size=cfg.size, backgrounds=cfg.backgrounds, jitter=cfg.jitter, style=cfg.style)
     finally:
         renderer.close()
     meta.update(seed=cfg.seed, depth_scale=C.RENDER_DEPTH_SCALE, size=cfg.size)

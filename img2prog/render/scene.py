@@ -9,12 +9,15 @@ a pure function of its stream (see :mod:`img2prog.render.dataset`).
   stored linear as pyrender expects), a metallic and a roughness factor.
 * **Lights** (:func:`sample_lights`): ambient (0.15-0.45, slightly tinted) plus
   one key and up to two fill directional lights, placed relative to the camera so
-  that the visible side is lit.
+  that the visible side is lit; or (the ``photo`` style, :func:`sample_point_lights`)
+  an ambient term coloured by the background plus 1-3 point lights.
 * **Backgrounds** (:func:`sample_background`): plain colour, two-colour gradient,
   a random crop of a real photograph from ``skimage.data`` (astronaut, coffee,
   chelsea, rocket, ...; flipped, tinted), or a procedural texture (fractal noise,
   wood-like grain, stripes, checkers).  The object is composited over it with
   the renderer's anti-aliased coverage (4x MSAA).
+* Textured materials (``photo`` style) live in :mod:`img2prog.render.materials`, its
+  blurred photographic backgrounds in :mod:`img2prog.render.backgrounds`.
 * **Degradations** (:func:`degrade`, optional): mild colour jitter, Gaussian blur,
   Gaussian noise (OpenCV / numpy).
 
@@ -39,8 +42,8 @@ from img2prog.core.errors import Img2ProgError, ShapeError
 from img2prog.render.camera import Camera, look_at, voxel_to_world
 
 __all__ = [
-    "MATERIAL_FAMILIES", "BACKGROUND_KINDS", "PHOTO_NAMES", "Material", "Light", "Lighting",
-    "sample_materials", "sample_lights", "sample_background", "composite", "degrade",
+    "MATERIAL_FAMILIES", "BACKGROUND_KINDS", "PHOTO_NAMES", "Material", "Light", "PointLight", "Lighting",
+    "sample_materials", "sample_lights", "sample_point_lights", "sample_background", "composite", "degrade",
     "shape_parts", "ShapeRenderer", "encode_normals", "decode_normals", "encode_depth",
     "decode_depth",
 ]
@@ -149,12 +152,29 @@ class Light:
 
 
 @dataclass(frozen=True)
+class PointLight:
+    """A point light at ``position`` (world), linear RGB colour; irradiance falls as
+    ``intensity / distance^2`` (pyrender's)."""
+
+    position: tuple[float, float, float]
+    color: tuple[float, float, float]
+    intensity: float
+
+    def to_dict(self) -> dict:
+        return {"position": list(self.position), "color": list(self.color), "intensity": float(self.intensity)}
+
+
+@dataclass(frozen=True)
 class Lighting:
     ambient: tuple[float, float, float]
     lights: tuple[Light, ...] = field(default_factory=tuple)
+    points: tuple[PointLight, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict:
-        return {"ambient": list(self.ambient), "directional": [li.to_dict() for li in self.lights]}
+        d = {"ambient": list(self.ambient), "directional": [li.to_dict() for li in self.lights]}
+        if self.points:
+            d["point"] = [li.to_dict() for li in self.points]
+        return d
 
 
 def _tint(rng: np.random.Generator, amount: float) -> np.ndarray:
@@ -178,6 +198,33 @@ def sample_lights(rng: np.random.Generator, camera: Camera) -> Lighting:
         lights.append(Light(tuple(float(v) for v in -toward_light),
                             tuple(float(v) for v in _tint(rng, 0.15)), float(intensity)))
     return Lighting(ambient, tuple(lights))
+
+
+def sample_point_lights(rng: np.random.Generator, camera: Camera, background: np.ndarray, *,
+                        centre: Any, diagonal: float, count: tuple[int, int] = (1, 3)) -> Lighting:
+    """The ``photo`` style's lights: an ambient term (0.15-0.45) leaning toward the
+    background's mean colour (the room the object stands in), plus ``count`` point
+    lights around the object (the first, the key, within 70 degrees of the camera's
+    azimuth and 15-75 degrees up; the others anywhere within 150 degrees, -10 to 80 up),
+    1.2-3 diagonals from its centre, with the irradiance at the centre of a directional
+    key (2.5-4.5) or fill (0.5-1.8) light.  Draws a fixed number of values per light."""
+    env = _srgb_to_linear(np.asarray(background, np.float64).reshape(-1, 3).mean(axis=0) / 255.0)
+    env = 0.6 + 0.4 * env / max(float(env.max()), 1e-6)
+    ambient = tuple(float(v) for v in rng.uniform(0.15, 0.45) * env * _tint(rng, 0.05))
+    n = int(rng.integers(count[0], count[1] + 1))
+    centre = np.asarray(centre, np.float64)
+    points = []
+    for k in range(n):
+        u = rng.uniform(size=4)
+        spread = 70.0 if k == 0 else 150.0
+        az = np.radians(camera.azimuth + spread * (2 * u[0] - 1))
+        el = np.radians(15.0 + 60.0 * u[1] if k == 0 else -10.0 + 90.0 * u[1])
+        d = diagonal * (1.2 + 1.8 * u[2])
+        pos = centre + d * np.array([np.sin(el), np.cos(el) * np.cos(az), np.cos(el) * np.sin(az)])
+        irradiance = 2.5 + 2.0 * u[3] if k == 0 else 0.5 + 1.3 * u[3]
+        points.append(PointLight(tuple(float(v) for v in pos), tuple(float(v) for v in _tint(rng, 0.15)),
+                                 float(irradiance * d * d)))
+    return Lighting(ambient, (), tuple(points))
 
 
 # ------------------------------------------------------------------ backgrounds
@@ -435,6 +482,7 @@ class ShapeRenderer:
         self._camera_node = self.scene.add(self._camera, pose=np.eye(4))
         self._mesh_node = None
         self._light_nodes: list = []
+        self._point_nodes: list = []
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     def resize(self, size: int) -> None:
@@ -443,9 +491,11 @@ class ShapeRenderer:
             self.renderer.viewport_width = self.size
             self.renderer.viewport_height = self.size
 
-    def set_shape(self, parts, materials: dict[str, Material] | None = None) -> None:
-        """Replace the shape: ``parts`` from :func:`shape_parts`, one material per semantic
-        name (grey plastic-like when missing)."""
+    def set_shape(self, parts, materials: dict | None = None) -> None:
+        """Replace the shape: ``parts`` from :func:`shape_parts` (normals per face (F, 3),
+        or per vertex (F, 3, 3) for smooth shading), one material per semantic name
+        (grey plastic-like when missing; a
+        :class:`~img2prog.render.materials.TexturedMaterial` gets box UVs)."""
         pr = self._pr
         if self._mesh_node is not None:
             self.scene.remove_node(self._mesh_node)
@@ -453,10 +503,21 @@ class ShapeRenderer:
         prims = []
         for name, tri, normals in parts:
             m = (materials or {}).get(name) or Material("plastic", (0.7, 0.7, 0.7), 0.0, 0.5)
+            vertex_normals = normals.reshape(-1, 3) if normals.ndim == 3 else np.repeat(normals, 3, axis=0)
+            if getattr(m, "texture", None) is not None:
+                from img2prog.render.materials import box_uvs
+
+                mat = pr.MetallicRoughnessMaterial(
+                    baseColorFactor=np.ones(4), metallicFactor=1.0, roughnessFactor=1.0,
+                    baseColorTexture=pr.Texture(source=m.texture, source_channels="RGB"),
+                    metallicRoughnessTexture=pr.Texture(source=m.metal_rough, source_channels="RGB"))
+                prims.append(pr.Primitive(positions=tri.reshape(-1, 3), normals=vertex_normals,
+                                          texcoord_0=box_uvs(tri, m.tiles).reshape(-1, 2), material=mat, mode=4))
+                continue
             mat = pr.MetallicRoughnessMaterial(
                 baseColorFactor=np.append(_srgb_to_linear(m.color), 1.0),
                 metallicFactor=m.metallic, roughnessFactor=m.roughness)
-            prims.append(pr.Primitive(positions=tri.reshape(-1, 3), normals=np.repeat(normals, 3, axis=0),
+            prims.append(pr.Primitive(positions=tri.reshape(-1, 3), normals=vertex_normals,
                                       material=mat, mode=4))
         self._mesh_node = self.scene.add(pr.Mesh(primitives=prims))
         self.bounds = _bounds(parts)
@@ -471,6 +532,16 @@ class ShapeRenderer:
         for node, li in zip(self._light_nodes, lighting.lights):
             d = np.asarray(li.direction, np.float64)
             pose = look_at(-d, np.zeros(3), up=(0.0, 1.0, 0.0) if abs(d[0]) > 0.99 else (1.0, 0.0, 0.0))
+            node.light.color = np.asarray(li.color, np.float64)
+            node.light.intensity = float(li.intensity)
+            self.scene.set_pose(node, pose)
+        while len(self._point_nodes) > len(lighting.points):
+            self.scene.remove_node(self._point_nodes.pop())
+        while len(self._point_nodes) < len(lighting.points):
+            self._point_nodes.append(self.scene.add(self._pr.PointLight(), pose=np.eye(4)))
+        for node, li in zip(self._point_nodes, lighting.points):
+            pose = np.eye(4)
+            pose[:3, 3] = li.position
             node.light.color = np.asarray(li.color, np.float64)
             node.light.intensity = float(li.intensity)
             self.scene.set_pose(node, pose)
