@@ -84,7 +84,9 @@ class ImageStage:
     @torch.no_grad()
     def voxel_batch(self, depth: np.ndarray, normal: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Sketches ``depth (B, S, S)``, ``normal (B, 3, S, S)``, ``mask (B, S, S)`` ->
-        ``(B, N, N, N)`` float occupancy probabilities, in one pass of the head."""
+        ``(B, N, N, N)`` float occupancy probabilities, in one pass of the head (``N`` its
+        grid; the program stage reads a finer head's through
+        :func:`~img2prog.models.sketch.pool_to_grid`)."""
         from img2prog.data.image_batches import relative_depth
         from img2prog.models.sketch import sketch_to_voxel_input
 

@@ -115,6 +115,10 @@ def cmd_evaluate_image(a) -> int:
         if not Path(renders).is_dir():
             raise InputError(f"--renders {renders}: no such folder (make one with img2prog render-dataset)")
         pack = pack_rendered(renders, progress=not a.quiet)
+        if stage.head.cfg.grid > pack["voxels"].shape[-1]:  # a fine head is also scored at its own grid
+            from img2prog.data.fine_voxels import add_fine_voxels
+
+            add_fine_voxels(pack, renders, grid=stage.head.cfg.grid)
         n = min(a.count, len(pack["program"]))
         res["renders"] = {
             "set": str(renders),

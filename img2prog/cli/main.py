@@ -476,7 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "or the viewpoint head")
     t.add_argument("what", choices=["generator", "executor", "sketch", "voxel", "completion", "viewpoint"])
     t.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, config.json, log.jsonl)")
-    t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow, budget, budget-chairs)")
+    t.add_argument("--preset", default="default", help="a named config (default, tiny; generator also canonical, narrow, budget, "
+                   "budget-chairs; sketch also fine (256 px); voxel also fine (64^3 head, 256 px sketches, thin-part "
+                   "weights, reprojection) and tiny-fine)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--steps", type=int)
     t.add_argument("--batch", type=int)

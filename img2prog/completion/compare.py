@@ -199,7 +199,7 @@ def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: st
             row = {"name": it["name"], "category": it["category"], "mask_source": rec["mask_source"],
                    "silhouette_iou": done["silhouette_iou"], "raw_silhouette_iou": done["raw_silhouette_iou"],
                    "chosen": done["chosen"], "program": format_program(from_blocks(done["blocks"].numpy()))}
-            raw_p = np.asarray(rec["voxels"], np.float32)
+            raw_p = _at_grid(rec["voxels"], models.completion.cfg.grid)  # scored on the completed program's grid
             comp = np.asarray(done["completed"], np.float32)
             protocol = it["protocol"]
             jobs.append((truth, raw_p, comp, protocol))
@@ -231,6 +231,15 @@ def compare_items(models, items: list[dict], out: str | os.PathLike, *, kind: st
         pictures[r["name"]] = {k: (out / p).read_bytes() for k, p in r["pictures"].items() if (out / p).is_file()}
     write_report(result, out, pictures)
     return result
+
+
+def _at_grid(prob, n: int) -> np.ndarray:
+    """Raw probabilities (N, N, N) max-pooled to ``n``^3 (a head finer than the program grid)."""
+    import torch
+
+    from img2prog.models.sketch import pool_to_grid
+
+    return pool_to_grid(torch.from_numpy(np.asarray(prob, np.float32))[None], grid=n)[0].numpy()
 
 
 def _raw_path(out: Path, name: str) -> Path:

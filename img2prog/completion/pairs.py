@@ -81,7 +81,10 @@ def build_pairs(root: str | os.PathLike, stage, *, batch: int = 64, cache: bool 
         except Exception:  # a stale or broken cache is rebuilt, never trusted
             pass
     blocks, program = read_programs(root, ds.entries)
-    M, N = len(ds), stage.head.cfg.grid
+    from img2prog.models.sketch import pool_to_grid
+    from img2prog.training.image import program_grid
+
+    M, N = len(ds), program_grid(stage.head.cfg.grid)  # a finer head's grid max-pooled to the program's
     prob = torch.empty(M, N, N, N, dtype=torch.uint8)
     camera = torch.empty(M, 2, dtype=torch.float32)
     category = torch.tensor([CATEGORIES.index(e["category"]) for e in ds.entries], dtype=torch.int64)
@@ -94,7 +97,8 @@ def build_pairs(root: str | os.PathLike, stage, *, batch: int = 64, cache: bool 
             cam = sample["camera"]
             camera[k] = torch.tensor([cam["azimuth_deg"], cam["elevation_deg"]])
             prepared.append(prepare_photo(stage, sample["rgb"], mask=sample["mask"]))
-        vox = np.stack([r["voxels"] for r in reconstruct_prepared(stage, prepared)])
+        vox = pool_to_grid(torch.from_numpy(np.stack([r["voxels"] for r in reconstruct_prepared(stage, prepared)])),
+                           grid=N).numpy()
         prob[s:s + len(prepared)] = torch.from_numpy(np.rint(np.clip(vox, 0, 1) * 255).astype(np.uint8))
     pairs = {"prob": prob, "blocks": blocks, "program": program, "category": category, "camera": camera}
     if cache:

@@ -48,9 +48,10 @@ class PhotoModels:
         dev = torch.device(device or "cpu")
         stage = ImageStage.load(sketch_weights, voxel_weights, device=dev)
         completion = load_generator(completion_weights or shipped_weights("completion"), device=dev)
-        if completion.cfg.grid != stage.head.cfg.grid:
+        if stage.head.cfg.grid % completion.cfg.grid or completion.cfg.grid > stage.head.cfg.grid:
             raise InputError(f"the completion generator reads {completion.cfg.grid}^3 grids, the voxel head writes "
-                             f"{stage.head.cfg.grid}^3: use a matching pair of weights")
+                             f"{stage.head.cfg.grid}^3: use a matching pair of weights (the head's grid a multiple "
+                             "of the generator's)")
         vp_path = Path(viewpoint_weights) if viewpoint_weights else shipped_weights("viewpoint")
         viewpoint = None
         if viewpoint_weights or vp_path.is_file():
@@ -87,7 +88,11 @@ def complete_reconstructions(models: PhotoModels, recs: list[dict], *, evidence:
     dev = models.device
     N = models.completion.cfg.grid
     t0 = time.perf_counter()
-    prob = torch.from_numpy(np.stack([np.asarray(r["voxels"], np.float32) for r in recs])).to(dev)
+    from img2prog.models.sketch import pool_to_grid
+
+    # a head finer than the program grid: its probabilities max-pooled to it
+    prob = pool_to_grid(torch.from_numpy(np.stack([np.asarray(r["voxels"], np.float32) for r in recs])).to(dev),
+                        grid=N)
     B = len(recs)
     inputs = _candidate_inputs(prob)  # (B, L, 1, N, N, N)
     L = inputs.shape[1] if evidence else 1

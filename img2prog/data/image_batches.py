@@ -10,7 +10,8 @@ centre are jittered (some crops take the whole frame, as the no-mask path does),
 the RGB picture gets colour jitter, blur, noise and grey-scale conversion (kornia).
 Depth becomes *relative* (camera z minus its foreground mean; see
 :mod:`img2prog.models.sketch`).  The voxels are the canonical program-frame grid, which
-no crop changes.
+no crop changes; the batch carries the render's camera with the crop folded into its
+intrinsics (:func:`crop_intrinsics`), for the reprojection loss.
 """
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ from torch.nn import functional as F
 from img2prog.core import constants as C
 from img2prog.core.errors import InputError
 
-__all__ = ["pack_rendered", "ImageAugment", "image_batch", "relative_depth", "mask_boxes"]
+__all__ = ["pack_rendered", "ImageAugment", "image_batch", "relative_depth", "mask_boxes", "crop_intrinsics",
+           "unpack_bits"]
 
 PACK_NAME = "packed-v1.pt"
 _NORMAL_SCALE = 127.0
@@ -37,13 +39,14 @@ def pack_rendered(root: str | os.PathLike, *, cache: bool = True, progress: bool
     Returns ``rgb (M, 3, S, S) uint8``, ``depth (M, 1, S, S) float16`` (camera z, 0 =
     background), ``normal (M, 3, S, S) int8`` (x127), ``mask (M, 1, S, S) bool``,
     ``voxels (P, N, N, N) bool`` (one per program), ``program (M,) int64`` (its row in
-    ``voxels``), ``category (M,) int64``.
+    ``voxels``), ``category (M,) int64``, ``K (M, 3, 3)`` and ``extrinsics (M, 4, 4)``
+    float32 (each view's stored camera; a cache written before they were packed gets
+    them from the views' meta files, no picture decoded).
     """
     from tqdm import tqdm
 
     from img2prog.data.rendered import RenderedDataset, load_sample
     from img2prog.data.sampling import CATEGORIES
-    from img2prog.io.atomic import atomic_write_bytes
 
     root = Path(root)
     path = root / PACK_NAME
@@ -52,6 +55,9 @@ def pack_rendered(root: str | os.PathLike, *, cache: bool = True, progress: bool
         try:
             pack = torch.load(path, weights_only=True)
             if isinstance(pack, dict) and len(pack.get("program", ())) == len(ds):
+                if "extrinsics" not in pack:
+                    pack.update(_cameras(ds))
+                    _save(path, pack)
                 return pack
         except Exception:  # a stale or broken cache is rebuilt, never trusted
             pass
@@ -80,14 +86,56 @@ def pack_rendered(root: str | os.PathLike, *, cache: bool = True, progress: bool
         program[k] = rows[e["voxels"]]
         category[k] = CATEGORIES.index(e["category"])
     pack = {"rgb": rgb, "depth": depth, "normal": normal, "mask": mask, "voxels": torch.stack(voxels),
-            "program": program, "category": category}
+            "program": program, "category": category, **_cameras(ds)}
     if cache:
-        import io
-
-        buf = io.BytesIO()
-        torch.save(pack, buf)
-        atomic_write_bytes(path, buf.getvalue())
+        _save(path, pack)
     return pack
+
+
+def _save(path: Path, pack: dict) -> None:
+    import io
+
+    from img2prog.io.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    torch.save(pack, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _cameras(ds) -> dict[str, torch.Tensor]:
+    """``K (M, 3, 3)`` and ``extrinsics (M, 4, 4)`` float32 of every sample of ``ds``
+    (a :class:`~img2prog.data.rendered.RenderedDataset`), from the views' meta files."""
+    K, E = [], []
+    for e in ds.entries:
+        cam = ds._meta_of(e)["views"][e["view"]]["camera"]
+        K.append(cam["K"])
+        E.append(cam["extrinsics_cv"])
+    return {"K": torch.tensor(K, dtype=torch.float32).view(-1, 3, 3),
+            "extrinsics": torch.tensor(E, dtype=torch.float32).view(-1, 4, 4)}
+
+
+def unpack_bits(packed: torch.Tensor, n: int) -> torch.Tensor:
+    """``(..., ceil(n / 8))`` uint8, bit ``k % 8`` of byte ``k // 8`` = voxel ``k`` (the
+    executor's ``packed=True`` layout) -> ``(..., n)`` bool."""
+    bits = (packed[..., None] >> torch.arange(8, dtype=torch.uint8, device=packed.device)) & 1
+    return bits.flatten(-2)[..., :n].bool()
+
+
+def crop_intrinsics(K: torch.Tensor, cx: torch.Tensor, cy: torch.Tensor, side: torch.Tensor, *,  # noqa: N803
+                    size: int) -> torch.Tensor:
+    """The intrinsics ``(B, 3, 3)`` of square crops resized to ``size`` px, from the
+    picture's ``K (B, 3, 3)`` (OpenCV: pixel ``u``'s centre at ``u``) and each crop's
+    centre ``cx, cy`` and ``side`` ``(B,)`` in the picture's pixel-edge units (pixel
+    ``u`` spans ``[u, u + 1)``, as :func:`image_batch` cuts them): crop pixel
+    ``j = a (u + 0.5 - cx) + size / 2 - 0.5`` with ``a = size / side``.  A plain resize
+    from ``S`` to ``size`` px is the crop ``cx = cy = side / 2 = S / 2``."""
+    a = size / side.to(K.dtype)
+    A = torch.zeros(len(K), 3, 3, dtype=K.dtype, device=K.device)  # noqa: N806
+    A[:, 0, 0] = A[:, 1, 1] = a
+    A[:, 0, 2] = a * (0.5 - cx.to(K.dtype)) + size / 2 - 0.5
+    A[:, 1, 2] = a * (0.5 - cy.to(K.dtype)) + size / 2 - 0.5
+    A[:, 2, 2] = 1
+    return A @ K
 
 
 @dataclass
@@ -156,7 +204,12 @@ def image_batch(pack: dict, idx, *, size: int = C.IMAGE_SIZE, augment: ImageAugm
     Returns ``rgb (B, 3, s, s)`` float [0, 1], ``depth (B, 1, s, s)`` relative,
     ``normal (B, 3, s, s)``, ``mask (B, 1, s, s)`` float 0/1, ``voxels (B, N, N, N)``
     float, ``category (B,)``; ``s = size``.  Without ``augment`` every crop is the
-    test-time one (mask box, padding :data:`~img2prog.core.constants.CROP_PAD`).
+    test-time one (mask box, padding :data:`~img2prog.core.constants.CROP_PAD`).  With
+    the pack's cameras also ``K (B, 3, 3)`` (the crop's intrinsics at ``s`` px,
+    :func:`crop_intrinsics`), ``extrinsics (B, 4, 4)`` (world -> OpenCV camera) and
+    ``inside (B, 1, s, s)`` float (1 where the crop lies inside the picture); with a
+    finer grid in the pack (``voxels_fine``, :func:`img2prog.data.fine_voxels.add_fine_voxels`)
+    also ``voxels_fine (B, F, F, F)`` float.
     """
     idx = torch.as_tensor(idx, dtype=torch.int64)
     dev = torch.device(device or "cpu")
@@ -185,14 +238,23 @@ def image_batch(pack: dict, idx, *, size: int = C.IMAGE_SIZE, augment: ImageAugm
     # RGB: bilinear, border replicated (a photo's crop past its edge repeats the edge);
     # the geometry maps: nearest, zero outside (no blend of depth with background).
     rgb = F.grid_sample(rgb, grid, mode="bilinear", padding_mode="border", align_corners=False)
-    geo = F.grid_sample(torch.cat([depth, normal, mask.float()], 1), grid, mode="nearest",
-                        padding_mode="zeros", align_corners=False)
+    cameras = "extrinsics" in pack
+    maps = [depth, normal, mask.float()] + ([torch.ones_like(depth)] if cameras else [])
+    geo = F.grid_sample(torch.cat(maps, 1), grid, mode="nearest", padding_mode="zeros", align_corners=False)
     depth, normal, mask = geo[:, :1], geo[:, 1:4], geo[:, 4:5]
     if augment is not None:
         rgb = _photometric(rgb, augment, g)
-    return {"rgb": rgb, "depth": relative_depth(depth, mask), "normal": normal * mask, "mask": mask,
-            "voxels": pack["voxels"][pack["program"][idx]].to(dev).float(),
-            "category": pack["category"][idx].to(dev)}
+    rows = pack["program"][idx]
+    out = {"rgb": rgb, "depth": relative_depth(depth, mask), "normal": normal * mask, "mask": mask,
+           "voxels": pack["voxels"][rows].to(dev).float(), "category": pack["category"][idx].to(dev)}
+    if cameras:
+        out["K"] = crop_intrinsics(pack["K"][idx].to(dev), cx, cy, side, size=size)
+        out["extrinsics"] = pack["extrinsics"][idx].to(dev)
+        out["inside"] = geo[:, 5:6]
+    if "voxels_fine" in pack:
+        fine = pack["voxels_fine"][rows].to(dev)
+        out["voxels_fine"] = unpack_bits(fine, fine.shape[1]).float()
+    return out
 
 
 def _hue_matrices(angle: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,8 @@
   silhouette) ``(B, 4, S, S)`` -> occupancy logits ``(B, N, N, N)`` in the canonical
   program frame (index ``[a0, a1, a2]``, a0 up), so that its output feeds the program
   generator directly; a ResNet-18 layout encoder -> a ``latent``-d code -> 3D
-  transposed convolutions.
+  transposed convolutions.  A head finer than the program grid (``grid=64``) is read
+  by the program stage through :func:`pool_to_grid` (max-pooled to 32^3).
 
 Depth is *relative*: camera z minus its mean over the foreground, in world units (the
 program grid's side is 1), 0 on the background.  A photo's absolute distance is
@@ -31,7 +32,7 @@ from img2prog.core.check import check_shape
 from img2prog.core.errors import ShapeError
 
 __all__ = ["SketchConfig", "SketchEstimator", "VoxelHeadConfig", "VoxelHead", "ResNetEncoder",
-           "sketch_to_voxel_input"]
+           "sketch_to_voxel_input", "pool_to_grid"]
 
 # ImageNet statistics: the encoders normalise their RGB input as the reference's do.
 _MEAN = (0.485, 0.456, 0.406)
@@ -62,13 +63,23 @@ class SketchConfig(_Config):
 
 @dataclass
 class VoxelHeadConfig(_Config):
-    """Architecture of :class:`VoxelHead`."""
+    """Architecture of :class:`VoxelHead`.
+
+    ``channels`` has one width per resolution, coarsest first, the last at ``grid``:
+    ``k`` widths make ``k - 1`` transposed convolutions from ``grid / 2^(k-1)``.  The
+    default (4 widths at N/8 .. N) is the shipped 32^3 head; the ``fine`` 64^3 head has
+    5, from 4^3 (its code stays 128 x 4^3)."""
 
     size: int = C.IMAGE_SIZE
     grid: int = C.GRID_SIZE
     width: int = 32
     latent: int = 200  # as ShapeHD's
-    channels: tuple[int, int, int, int] = (128, 64, 32, 16)  # at N/8, N/4, N/2, N
+    channels: tuple[int, ...] = (128, 64, 32, 16)  # at N/8, N/4, N/2, N
+
+    @property
+    def base(self) -> int:
+        """The side of the code's grid, before the first transposed convolution."""
+        return self.grid // 2 ** (len(self.channels) - 1)
 
 
 def _image_format(width: int) -> torch.memory_format:
@@ -213,18 +224,22 @@ class VoxelHead(nn.Module):
     def __init__(self, cfg: VoxelHeadConfig | None = None):
         super().__init__()
         self.cfg = cfg = cfg or VoxelHeadConfig()
-        if cfg.size % 32 or cfg.grid % 8:
-            raise ValueError(f"VoxelHeadConfig: expected size % 32 == 0 and grid % 8 == 0, got {cfg.size}, {cfg.grid}")
+        if len(cfg.channels) < 2:
+            raise ValueError(f"VoxelHeadConfig.channels: expected at least 2 widths, got {len(cfg.channels)}")
+        step = 2 ** (len(cfg.channels) - 1)
+        if cfg.size % 32 or cfg.grid % step:
+            raise ValueError(f"VoxelHeadConfig: expected size % 32 == 0 and grid % {step} == 0, got {cfg.size}, "
+                             f"{cfg.grid}")
         self.encoder = ResNetEncoder(4, cfg.width)
-        c0, c1, c2, c3 = cfg.channels
-        self.base = cfg.grid // 8
+        ch = tuple(cfg.channels)
+        self.base = cfg.base
         self.code = nn.Sequential(nn.Linear(self.encoder.channels[-1], cfg.latent), nn.ReLU(inplace=True),
-                                  nn.Linear(cfg.latent, c0 * self.base ** 3), nn.ReLU(inplace=True))
+                                  nn.Linear(cfg.latent, ch[0] * self.base ** 3), nn.ReLU(inplace=True))
 
         def up(a, b):
             return nn.Sequential(nn.ConvTranspose3d(a, b, 4, 2, 1, bias=False), nn.BatchNorm3d(b), nn.ReLU(inplace=True))
 
-        self.deconv = nn.Sequential(up(c0, c1), up(c1, c2), up(c2, c3), nn.Conv3d(c3, 1, 3, 1, 1))
+        self.deconv = nn.Sequential(*(up(a, b) for a, b in zip(ch, ch[1:])), nn.Conv3d(ch[-1], 1, 3, 1, 1))
         self._fmt = _image_format(cfg.width)
         self.encoder.to(memory_format=self._fmt)
         self.deconv.to(memory_format=torch.channels_last_3d)
@@ -236,3 +251,22 @@ class VoxelHead(nn.Module):
         b = self.base
         h = z.view(len(z), -1, b, b, b).contiguous(memory_format=torch.channels_last_3d)
         return self.deconv(h)[:, 0].float()
+
+
+def pool_to_grid(x: torch.Tensor, *, grid: int = C.GRID_SIZE) -> torch.Tensor:
+    """``(B, N, N, N)`` occupancy -> ``(B, grid, grid, grid)`` by max-pooling ``N / grid``
+    cells (unchanged when ``N == grid``): a fine head's output as the program stage reads it.
+
+    Works on probabilities or on logits alike (the sigmoid is increasing, so the pooled
+    logits are the logits of the pooled probabilities); bool grids stay bool.  ``N``
+    must be a multiple of ``grid``.
+    """
+    check_shape(x, ["B", "N", "N", "N"], name="voxels")
+    n = x.shape[-1]
+    if n == grid:
+        return x
+    if grid < 1 or n % grid:
+        raise ShapeError(f"voxels: expected a side that is a multiple of {grid}, got {n}")
+    if x.dtype == torch.bool:
+        return F.max_pool3d(x[:, None].float(), n // grid)[:, 0] > 0.5
+    return F.max_pool3d(x[:, None], n // grid)[:, 0]

@@ -7,7 +7,13 @@ in a few batched tensor ops, the networks run channels_last in bf16 autocast.  T
 voxel head learns from true sketches (with noise: jittered depth and normals, a mask
 grown or shrunk by a pixel) and, given ``sketch=`` a trained estimator, from its
 predictions for a share ``predicted_share`` of each batch, so that it meets at
-training time the errors it will see on photos.
+training time the errors it will see on photos.  A head finer than the sets' 32^3
+grids (the ``fine`` preset's 64^3) learns from the programs drawn at its grid
+(:mod:`img2prog.data.fine_voxels`); ``thin_weight`` weights its BCE toward thin parts
+(:func:`~img2prog.losses.image.thin_weights`) and ``reproject_weight`` adds MarrNet's
+projection consistency with the true silhouette and depth through each render's camera
+(:func:`~img2prog.losses.reprojection.reprojection_loss`).  Held-out IoU is always
+measured at the program grid (a finer head max-pooled to 32^3), and also at the head's.
 
 One loop trains either network (:func:`train_image`): a task object supplies the model,
 the loss of a batch and the held-out evaluation.
@@ -30,7 +36,7 @@ from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, Vo
 from img2prog.training.config import TrainConfig
 
 __all__ = ["SketchTrainConfig", "VoxelTrainConfig", "PRESETS", "train_image", "evaluate_sketch",
-           "evaluate_voxels", "load_sketch", "load_voxel_head"]
+           "evaluate_voxels", "load_sketch", "load_voxel_head", "program_grid", "voxel_targets"]
 
 
 @dataclass
@@ -81,18 +87,29 @@ class VoxelTrainConfig(ImageTrainConfig):
     depth_noise: float = 0.01  # world units
     normal_noise: float = 0.05
     init: str = ""  # start from the weights of this voxel-head checkpoint
+    thin_weight: float = 0.0  # alpha of thin_weights (0 = off)
+    reproject_weight: float = 0.0  # weight of the reprojection loss (0 = off)
+    reproject_size: int = 0  # its picture side (0 = the head's grid)
 
 
-def _tiny(cls, model):
-    return cls(model=model, steps=2, batch=2, eval_every=2, eval_count=4, ckpt_every=1, warmup=1)
+def _tiny(cls, model, **more):
+    return cls(model=model, steps=2, batch=2, eval_every=2, eval_count=4, ckpt_every=1, warmup=1, **more)
 
+
+FINE_SIZE = 256  # the fine presets' sketches: the photo-style sets' picture side
+_FINE_LOSSES = {"thin_weight": 4.0, "reproject_weight": 0.1}  # starting values, not tuned by a training run
 
 PRESETS = {
     "sketch": {"default": SketchTrainConfig(),
-               "tiny": _tiny(SketchTrainConfig, SketchConfig(size=32, width=4, decoder=(8, 8, 4, 4, 4)))},
+               "tiny": _tiny(SketchTrainConfig, SketchConfig(size=32, width=4, decoder=(8, 8, 4, 4, 4))),
+               "fine": SketchTrainConfig(model=SketchConfig(size=FINE_SIZE))},
     "voxel": {"default": VoxelTrainConfig(),
               "tiny": _tiny(VoxelTrainConfig, VoxelHeadConfig(size=32, grid=16, width=4, latent=8,
-                                                              channels=(8, 8, 4, 4)))},
+                                                              channels=(8, 8, 4, 4))),
+              "fine": VoxelTrainConfig(model=VoxelHeadConfig(size=FINE_SIZE, grid=64, channels=(128, 64, 32, 16, 8)),
+                                       **_FINE_LOSSES),
+              "tiny-fine": _tiny(VoxelTrainConfig, VoxelHeadConfig(size=32, grid=64, width=4, latent=8,
+                                                                   channels=(8, 8, 4, 4, 4)), **_FINE_LOSSES)},
 }
 
 
@@ -106,6 +123,24 @@ def _select(pack: dict, categories) -> torch.Tensor:
     if len(rows) == 0:
         raise InputError(f"no sample of categories {sorted(categories)} in the set")
     return rows
+
+
+def program_grid(n: int) -> int:
+    """The grid the program stage reads from a head of grid ``n``: 32 (``C.GRID_SIZE``),
+    or ``n`` itself for a coarser (test) head."""
+    return min(n, C.GRID_SIZE)
+
+
+def voxel_targets(batch: dict, n: int) -> torch.Tensor:
+    """A batch's true voxels at ``n^3``: the stored grid max-pooled, or for a head finer
+    than it the batch's ``voxels_fine`` (:mod:`img2prog.data.fine_voxels`)."""
+    if n > batch["voxels"].shape[-1]:
+        fine = batch.get("voxels_fine")
+        if fine is None or fine.shape[-1] != n:
+            got = "none" if fine is None else f"{fine.shape[-1]}^3"
+            raise InputError(f"voxel targets: expected {n}^3 voxels_fine in the batch, got {got}")
+        return fine
+    return _resize_voxels(batch["voxels"], n)
 
 
 def _resize_voxels(v: torch.Tensor, n: int) -> torch.Tensor:
@@ -182,24 +217,31 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
 
     Returns ``{"true_sketch": {"iou", "cd", "samples", "iou_by_category"}, "predicted_sketch": {...}}``
     (the second only with ``sketch``); ``cd`` (Pix3D protocol, the metrics module) over
-    the first ``cd_count`` samples.  ``iou`` per shape, then averaged.
+    the first ``cd_count`` samples.  ``iou`` per shape, then averaged.  Both at the
+    program grid (:func:`program_grid`: a finer head's probabilities max-pooled to
+    32^3, so that figures compare with a 32^3 head's); a finer head also gets
+    ``iou_fine`` at its own grid (``fine_grid``) where the pack holds ``voxels_fine``.
     """
     from tqdm import tqdm
 
     from img2prog.metrics.shape import chamfer_distance, iou_batch
+    from img2prog.models.sketch import pool_to_grid
 
     dev = torch.device(device or next(head.parameters()).device)
     was = head.training
     head.eval()
     rows = _select(pack, categories)[:count]
     S, N = head.cfg.size, head.cfg.grid
+    P = program_grid(N)  # noqa: N806
+    fine = N > P and pack.get("voxels_fine") is not None and pack["voxels_fine"].shape[1] == N
     sources = ["true_sketch"] + (["predicted_sketch"] if sketch is not None else [])
     ious = {k: [] for k in sources}
+    fines = {k: [] for k in sources}
     cds = {k: [] for k in sources}
     cats: list[int] = []
     for s in tqdm(range(0, len(rows), batch), desc="evaluate voxels", disable=not progress):
         b = image_batch(pack, rows[s:s + batch], size=S, device=dev)
-        target = _resize_voxels(b["voxels"], N) > 0.5
+        target = _resize_voxels(b["voxels"], P) > 0.5
         cats += b["category"].cpu().tolist()
         for src in sources:
             if src == "true_sketch":
@@ -209,6 +251,9 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
                 x = sketch_to_voxel_input(p["depth"], p["normal"], p["prob"] >= C.SILHOUETTE_THRESHOLD)
             with autocast(dev):
                 prob = head(x).sigmoid()
+            if fine:
+                fines[src] += iou_batch(b["voxels_fine"] > 0.5, prob >= 0.5).cpu().tolist()
+            prob = pool_to_grid(prob, grid=P)
             ious[src] += iou_batch(target, prob >= 0.5).cpu().tolist()
             for k in range(len(prob)):
                 if len(cds[src]) < cd_count:
@@ -226,6 +271,8 @@ def evaluate_voxels(head: VoxelHead, pack: dict, *, sketch: SketchEstimator | No
         out[src] = {"iou": float(iou.mean()), "cd": float(np.nanmean(cd)) if np.isfinite(cd).any() else None,
                     "empty_predictions": int(np.isnan(cd).sum()), "samples": len(iou),
                     "iou_by_category": {CATEGORIES[c]: float(iou[cats_a == c].mean()) for c in sorted(set(cats))}}
+        if fine:
+            out[src].update(iou_fine=float(np.mean(fines[src])), fine_grid=N)
     return out
 
 
@@ -301,9 +348,19 @@ class _VoxelTask(_ImageTask):
         self.model = VoxelHead(cfg.model).to(dev)
         self.sketch = sketch_feeding(cfg.sketch, cfg.model.size, device=dev)
         self._data(cfg, dev, progress)
+        N = cfg.model.grid  # noqa: N806
+        if N > self.train["voxels"].shape[-1]:  # a fine head: its targets drawn at its grid
+            from img2prog.data.fine_voxels import add_fine_voxels
+
+            add_fine_voxels(self.train, cfg.train_set, grid=N)
+            if self.val is not None:
+                add_fine_voxels(self.val, cfg.val_set, grid=N)
+        if cfg.reproject_weight > 0 and "extrinsics" not in self.train:
+            raise InputError(f"{cfg.train_set}: the pack holds no cameras, which reproject_weight needs")
 
     def loss(self, model, batch):
-        from img2prog.losses.image import voxel_loss
+        from img2prog.losses.image import thin_weights, voxel_loss
+        from img2prog.losses.reprojection import reprojection_loss
 
         b, g = batch
         x = self._noisy(b, g)
@@ -315,9 +372,15 @@ class _VoxelTask(_ImageTask):
                 x = torch.cat([xp, x[k:]])
         with autocast(self.dev, enabled=self.cfg.bf16):
             logits = model(x)
-        target = _resize_voxels(b["voxels"], self.cfg.model.grid)
-        loss = voxel_loss(logits, target, pos_weight=self.cfg.pos_weight)
-        return loss, {}
+        c = self.cfg
+        target = voxel_targets(b, c.model.grid)
+        weights = thin_weights(target, alpha=c.thin_weight) if c.thin_weight > 0 else None
+        loss = voxel_loss(logits, target, pos_weight=c.pos_weight, weights=weights)
+        if c.reproject_weight <= 0:
+            return loss, ({"voxel": float(loss.detach())} if weights is not None else {})
+        parts = {"voxel": float(loss.detach())}
+        rp, more = reprojection_loss(logits.sigmoid(), b, size=c.reproject_size or None)
+        return loss + c.reproject_weight * rp, {**parts, **more}
 
     def _evaluate(self, val):
         r = evaluate_voxels(self.model, val, sketch=self.sketch, count=self.cfg.eval_count, cd_count=50,
@@ -325,7 +388,10 @@ class _VoxelTask(_ImageTask):
         return r, r.get("predicted_sketch", r["true_sketch"])["iou"]
 
     def line(self, r):
-        return " ".join(f"{k} IoU {v['iou']:.3f} CD {v['cd'] if v['cd'] is None else round(v['cd'], 4)}"
+        def fine(v):
+            return f" ({v['fine_grid']}^3: {v['iou_fine']:.3f})" if "iou_fine" in v else ""
+
+        return " ".join(f"{k} IoU {v['iou']:.3f}{fine(v)} CD {v['cd'] if v['cd'] is None else round(v['cd'], 4)}"
                         for k, v in r.items())
 
 

@@ -434,6 +434,20 @@ def test_evaluate_image_on_renders(rendered, weights, tmp_path, capsys):
     assert md.strip() in out
 
 
+def test_evaluate_image_with_a_64_cubed_head(rendered, weights, tmp_path, capsys):
+    """A fine head is scored at the program grid (pooled to 32^3) and at its own."""
+    from img2prog.models.sketch import VoxelHead, VoxelHeadConfig
+
+    cfg = VoxelHeadConfig(size=32, grid=64, width=4, latent=8, channels=(8, 8, 4, 4, 4))
+    save_checkpoint(tmp_path / "fine.pt", kind="voxel", model=VoxelHead(cfg).state_dict(), config=cfg.to_dict())
+    code, _, err = run(capsys, "evaluate-image", "--renders", rendered, "--count", "2", "--cd-count", "1",
+                       "--out", tmp_path / "e", "--quiet", "--sketch-weights", weights["sketch"],
+                       "--voxel-weights", tmp_path / "fine.pt", "--threads", "1")
+    assert code == 0, err
+    v = json.loads((tmp_path / "e" / "evaluation.json").read_text())["renders"]["voxels"]["true_sketch"]
+    assert v["fine_grid"] == 64 and 0 <= v["iou_fine"] <= 1 and 0 <= v["iou"] <= 1 and v["samples"] == 2
+
+
 @pytest.mark.parametrize("args, message", [
     ([], "nothing to evaluate: give --renders DIR, --pix3d pix3d.json or --render-count N"),
     (["--renders", "{tmp}/missing"], "--renders {tmp}/missing: no such folder"),

@@ -61,6 +61,32 @@ def test_photo_end_to_end_on_a_rendered_chair(rendered, tmp_path, capsys, one_th
     assert summary.shape[1] > 7 * 256 > summary.shape[0]  # one row of seven tiles
 
 
+def test_photo_and_compare_with_a_64_cubed_voxel_head(rendered, tmp_path, capsys, one_thread):
+    """A fine voxel head (64^3, untrained here): the raw voxels keep its grid, the
+    completion reads them max-pooled to the program's 32^3, compare scores them there."""
+    import torch
+
+    from img2prog.models.sketch import VoxelHead, VoxelHeadConfig
+    from img2prog.training.checkpoint import save_checkpoint
+
+    cfg = VoxelHeadConfig(grid=64, width=4, latent=8, channels=(8, 8, 4, 4, 4))  # the shipped sketches' 128 px
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "fine.pt", kind="voxel", model=VoxelHead(cfg).state_dict(), config=cfg.to_dict())
+    img, mask = _photo(rendered)
+    w = ["--voxel-weights", tmp_path / "fine.pt", "--threads", "1"]
+    code, _, err = run(capsys, "photo", img, "--mask", mask, "--out", tmp_path / "o", *w)
+    assert code == 0, err
+    with np.load(tmp_path / "o" / "raw.npz") as z:
+        assert z["prob"].shape == (64, 64, 64) and z["voxels"].shape == (64, 64, 64)
+    with np.load(tmp_path / "o" / "completed.npz") as z:
+        assert z["voxels"].shape == (32, 32, 32)
+    code, _, err = run(capsys, "compare", "--renders", rendered, "--count", "1", "--out", tmp_path / "c", "--workers",
+                       "1", "--quiet", *w)
+    assert code == 0, err
+    (row,) = json.loads((tmp_path / "c" / "compare.json").read_text())["inputs"]
+    assert 0 <= row["raw"]["iou"] <= 1 and 0 <= row["completed"]["iou"] <= 1
+
+
 def test_photo_takes_grey_and_rgba_photos(rendered, tmp_path, capsys, one_thread):
     img, mask = _photo(rendered)
     rgb = np.asarray(Image.open(img).convert("RGB"))

@@ -5,6 +5,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 pytest.importorskip("pyrender")
 
@@ -35,7 +36,8 @@ def test_pack_shapes_dtypes_and_contents(rendered, pack):
 
     want = {"rgb": ((8, 3, SIZE, SIZE), torch.uint8), "depth": ((8, 1, SIZE, SIZE), torch.float16),
             "normal": ((8, 3, SIZE, SIZE), torch.int8), "mask": ((8, 1, SIZE, SIZE), torch.bool),
-            "voxels": ((4, 32, 32, 32), torch.bool), "program": ((8,), torch.int64), "category": ((8,), torch.int64)}
+            "voxels": ((4, 32, 32, 32), torch.bool), "program": ((8,), torch.int64), "category": ((8,), torch.int64),
+            "K": ((8, 3, 3), torch.float32), "extrinsics": ((8, 4, 4), torch.float32)}
     assert {k: (tuple(v.shape), v.dtype) for k, v in pack.items()} == want
     ds = RenderedDataset(rendered)
     # two views per program: rows 0,0,1,1,2,2,3,3 of the voxels
@@ -49,6 +51,7 @@ def test_pack_shapes_dtypes_and_contents(rendered, pack):
         assert np.allclose(pack["depth"][k, 0].float().numpy(), s["depth"], atol=2e-3)  # fp16 of z ~ 2
         assert np.abs(pack["normal"][k].float().numpy().transpose(1, 2, 0) / 127 - s["normal"]).max() < 0.005
         assert np.array_equal(pack["voxels"][pack["program"][k]].numpy(), s["voxels"])
+        assert np.allclose(pack["K"][k].numpy(), s["K"]) and np.allclose(pack["extrinsics"][k].numpy(), s["extrinsics"])
     assert torch.equal(pack["depth"] > 0, pack["mask"])  # camera z on the object, 0 elsewhere
     assert (pack["normal"][pack["mask"].expand(-1, 3, -1, -1) == 0] == 0).all()
 
@@ -83,6 +86,13 @@ def test_pack_cache_written_reused_and_rebuilt_when_stale(rendered, pack, tmp_pa
     # So is a broken one.
     (root / PACK_NAME).write_bytes(b"not a torch file")
     assert torch.equal(pack_rendered(root, progress=False)["rgb"], pack["rgb"])
+    # A cache written before the cameras were packed gets them from the meta files alone.
+    torch.save({k: v for k, v in pack.items() if k not in ("K", "extrinsics")}, root / PACK_NAME)
+    with monkeypatch.context() as m:
+        m.setattr(R, "load_sample", no_decoding)
+        upgraded = pack_rendered(root, progress=False)
+    assert all(torch.equal(upgraded[k], pack[k]) for k in pack)
+    assert "extrinsics" in torch.load(root / PACK_NAME, weights_only=True)  # and written back
 
 
 def test_pack_of_a_folder_that_is_not_a_set(tmp_path):
@@ -121,8 +131,9 @@ def test_image_batch_without_augment(pack):
     b = image_batch(pack, idx, size=S)
     assert {k: tuple(v.shape) for k, v in b.items()} == {
         "rgb": (8, 3, S, S), "depth": (8, 1, S, S), "normal": (8, 3, S, S), "mask": (8, 1, S, S),
-        "voxels": (8, 32, 32, 32), "category": (8,)}
-    assert all(b[k].dtype == torch.float32 for k in ("rgb", "depth", "normal", "mask", "voxels"))
+        "voxels": (8, 32, 32, 32), "category": (8,), "K": (8, 3, 3), "extrinsics": (8, 4, 4), "inside": (8, 1, S, S)}
+    assert all(b[k].dtype == torch.float32 for k in ("rgb", "depth", "normal", "mask", "voxels", "K", "inside"))
+    assert torch.equal(b["extrinsics"], pack["extrinsics"]) and (b["inside"] == 1).all()  # no crop leaves the frame
     assert 0 <= b["rgb"].min() and b["rgb"].max() <= 1
     assert set(b["mask"].unique().tolist()) == {0.0, 1.0}
     on = b["mask"] > 0.5
@@ -177,6 +188,102 @@ def test_image_batch_voxels_are_the_programs_canonical_grids(rendered, pack):
         want = np.load(rendered / entries[k]["voxels"])
         assert np.array_equal(b["voxels"][row].numpy() > 0.5, want), k
     assert not torch.equal(b["voxels"][0], b["voxels"][1])  # a table and a chair
+
+
+@pytest.mark.parametrize("augment", [None, ImageAugment(full_frame=0.3, pad=(0.05, 0.8))])
+def test_the_crops_intrinsics_put_the_object_on_its_crop_mask(pack, augment):
+    """Every rendered foreground pixel, unprojected with the picture's camera and projected
+    again with the batch's K (the crop's), lands on the crop's mask."""
+    from img2prog.render.camera import project, unproject
+
+    s = SIZE  # at the pictures' own resolution the crop's nearest samples keep thin legs
+    b = image_batch(pack, list(range(8)), size=s, augment=augment, generator=torch.Generator().manual_seed(2))
+    for k in range(8):
+        pts = unproject(pack["depth"][k, 0].float().numpy(), pack["K"][k].numpy(), pack["extrinsics"][k].numpy())
+        uv, _ = project(pts, b["K"][k].numpy(), b["extrinsics"][k].numpy())
+
+        def hits(shift):
+            ij = np.rint(uv + shift).astype(int)
+            ok = (ij >= 0).all(1) & (ij < s).all(1)
+            return ok.mean(), (b["mask"][k, 0].numpy()[ij[ok, 1], ij[ok, 0]] > 0.5).mean()
+
+        ok, hit = hits(0.0)
+        assert ok > 0.99 and hit > 0.93, (k, ok, hit)  # (crops wider than 64 px sample thin legs away)
+        assert all(hit >= hits(np.array(d))[1] for d in ((0.5, 0), (-0.5, 0), (0, 0.5), (0, -0.5)))  # no offset
+    # where a crop leaves the picture, inside says so
+    out = b["inside"] < 0.5
+    assert set(b["inside"].unique().tolist()) <= {0.0, 1.0} and not (b["mask"][out] > 0).any()
+
+
+def test_unpack_bits_is_the_executors_packed_layout():
+    from img2prog.data.image_batches import unpack_bits
+    from img2prog.dsl.text import parse_program
+    from img2prog.executor.symbolic import execute
+
+    p = parse_program("Draw(Top, Square, P=(0, 0, 0), G=(1, 2))\nDraw(Leg, Cuboid, P=(-15, -3, 2), G=(13, 2, 1))")
+    for n in (16, 64):
+        assert torch.equal(unpack_bits(execute(p, size=n, packed=True), n), execute(p, size=n))
+
+
+# ---------------------------------------------------------------- finer targets
+def test_fine_voxels_pool_to_the_stored_grid_and_follow_the_programs(rendered, pack):
+    from img2prog.data.fine_voxels import add_fine_voxels
+    from img2prog.data.image_batches import unpack_bits
+    from img2prog.dsl.text import parse_program
+    from img2prog.executor.symbolic import execute
+    from img2prog.render.dataset import read_index
+
+    mine = add_fine_voxels(dict(pack), rendered, grid=64)
+    fine = mine["voxels_fine"]
+    assert fine.shape == (4, 64, 64, 8) and fine.dtype == torch.uint8 and "voxels_fine" not in pack
+    grids = unpack_bits(fine, 64)
+    pooled = F.max_pool3d(grids[:, None].float(), 2)[:, 0] > 0.5
+    assert torch.equal(pooled, pack["voxels"])  # exactly the stored 32^3 grids
+    firsts = {}
+    for e in read_index(rendered):
+        firsts.setdefault(e["voxels"], e["program"])
+    drawn = execute([parse_program((rendered / p).read_text()) for p in firsts.values()], size=64)
+    assert (grids <= drawn).all()  # nothing the program does not draw at 64^3 (no empty cell was filled)
+    assert ((grids == drawn).flatten(1).float().mean(1) > 0.99).all()
+    # a batch carries them as floats
+    b = image_batch(mine, [1, 6], size=S)
+    assert b["voxels_fine"].shape == (2, 64, 64, 64) and torch.equal(b["voxels_fine"] > 0.5, grids[[0, 3]])
+    assert add_fine_voxels(mine, rendered, grid=64)["voxels_fine"] is fine  # already there
+
+
+def test_refine_grid_clips_and_fills():
+    from img2prog.data.fine_voxels import refine_grid
+
+    coarse = torch.zeros(1, 2, 2, 2, dtype=torch.bool)
+    coarse[0, 0, 0, 0] = coarse[0, 1, 1, 1] = True
+    fine = torch.zeros(1, 4, 4, 4, dtype=torch.bool)
+    fine[0, 0, 0, 0] = True  # inside cell (0, 0, 0)
+    fine[0, 0, 3, 0] = True  # in an empty cell: dropped
+    out = refine_grid(fine, coarse)
+    want = torch.zeros(1, 4, 4, 4, dtype=torch.bool)
+    want[0, 0, 0, 0] = True
+    want[0, 2:, 2:, 2:] = True  # cell (1, 1, 1) had nothing: filled whole
+    assert torch.equal(out, want)
+    assert torch.equal(F.max_pool3d(out[:, None].float(), 2)[:, 0] > 0.5, coarse)
+
+
+def test_fine_voxels_of_a_shape_without_a_program_are_upsampled(rendered, tmp_path):
+    import json
+
+    from img2prog.data.fine_voxels import fine_voxels
+    from img2prog.data.image_batches import unpack_bits
+
+    root = _copy(rendered, tmp_path / "set")
+    lines = [json.loads(ln) for ln in (root / "index.jsonl").read_text().splitlines()]
+    for e in lines[:2]:  # the first shape's two views: a Pix3D-like sample
+        del e["program"]
+    (root / "index.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    p = pack_rendered(root, cache=False, progress=False)
+    grids = unpack_bits(fine_voxels(root, p["voxels"], grid=64), 64)
+    v = p["voxels"][0]
+    assert torch.equal(grids[0], v.repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2))
+    with pytest.raises(InputError, match="fine grid: expected a multiple of the set's 32 and of 8, got 48"):
+        fine_voxels(root, p["voxels"], grid=48)
 
 
 # ---------------------------------------------------------------- augmentation

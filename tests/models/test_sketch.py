@@ -9,7 +9,7 @@ import torch.nn.functional as F
 
 from img2prog.core.errors import ShapeError
 from img2prog.losses.image import sketch_loss, voxel_loss
-from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, VoxelHeadConfig,
+from img2prog.models.sketch import (SketchConfig, SketchEstimator, VoxelHead, VoxelHeadConfig, pool_to_grid,
                                     sketch_to_voxel_input)
 
 SKETCH = SketchConfig(size=32, width=4, decoder=(8, 8, 4, 4, 4))
@@ -63,6 +63,42 @@ def test_voxel_head_shapes_and_ranges(B, device):
     assert torch.isfinite(logits).all()
     assert VoxelHead(VoxelHeadConfig(size=64, grid=32, width=4, latent=8, channels=(8, 8, 4, 4))).eval()(
         torch.zeros(1, 4, 64, 64)).shape == (1, 32, 32, 32)
+
+
+def test_a_fine_head_has_one_more_stage_and_pools_to_the_program_grid():
+    fine = VoxelHeadConfig(size=32, grid=64, width=4, latent=8, channels=(8, 8, 4, 4, 4))
+    head = VoxelHead(fine).eval()
+    assert fine.base == 4 and HEAD.base == 2 and VoxelHeadConfig().base == 4
+    assert sum(isinstance(m, torch.nn.ConvTranspose3d) for m in head.modules()) == 4
+    with torch.no_grad():
+        logits = head(torch.randn(2, 4, 32, 32))
+    assert logits.shape == (2, 64, 64, 64)
+    pooled = pool_to_grid(logits.sigmoid())
+    assert pooled.shape == (2, 32, 32, 32)
+    # max-pooling commutes with the sigmoid: logits or probabilities, the same grid
+    assert torch.allclose(pool_to_grid(logits).sigmoid(), pooled)
+    assert torch.equal(pooled, logits.sigmoid().view(2, 32, 2, 32, 2, 32, 2).amax((2, 4, 6)))
+    assert pool_to_grid(logits, grid=64) is logits  # already at the grid
+    occ = logits > 0
+    assert torch.equal(pool_to_grid(occ, grid=16), (logits.view(2, 16, 4, 16, 4, 16, 4).amax((2, 4, 6)) > 0))
+
+
+def test_the_default_head_is_the_shipped_one():
+    """The generalised stages leave the 32^3 head's modules (and so its weights) as they were."""
+    from img2prog.inference import shipped_weights
+    from img2prog.training.checkpoint import load_checkpoint
+
+    state = load_checkpoint(shipped_weights("voxel"), kind="voxel")["model"]
+    mine = VoxelHead().state_dict()
+    assert {k: tuple(v.shape) for k, v in mine.items()} == {k: tuple(v.shape) for k, v in state.items()}
+    assert [k for k in mine if k.startswith("deconv.")][-2:] == ["deconv.3.weight", "deconv.3.bias"]
+
+
+def test_pool_to_grid_errors():
+    with pytest.raises(ShapeError, match=r"voxels: expected shape \(B, N, N, N\), got \(4, 4, 4\)"):
+        pool_to_grid(torch.zeros(4, 4, 4))
+    with pytest.raises(ShapeError, match="expected a side that is a multiple of 32, got 48"):
+        pool_to_grid(torch.zeros(1, 48, 48, 48))
 
 
 def test_sketch_to_voxel_input_zeroes_the_background():
@@ -119,6 +155,10 @@ def test_sketch_to_voxel_input_maps_of_different_sizes_are_a_shape_error():
     (lambda: SketchEstimator(SketchConfig(size=48, width=4, decoder=(8, 8, 4, 4, 4))), "multiple of 32, got 48"),
     (lambda: VoxelHead(VoxelHeadConfig(size=48, grid=16, width=4, latent=8)), "got 48, 16"),
     (lambda: VoxelHead(VoxelHeadConfig(size=32, grid=12, width=4, latent=8)), "grid % 8 == 0, got 32, 12"),
+    (lambda: VoxelHead(VoxelHeadConfig(size=32, grid=40, width=4, latent=8, channels=(8, 8, 4, 4, 4))),
+     "grid % 16 == 0, got 32, 40"),
+    (lambda: VoxelHead(VoxelHeadConfig(size=32, grid=16, width=4, latent=8, channels=(8,))),
+     "at least 2 widths, got 1"),
 ])
 def test_bad_sizes_are_value_errors(make, message):
     with pytest.raises(ValueError, match=message):
@@ -219,6 +259,19 @@ def test_voxel_loss_pos_weight_known_answer():
 def test_voxel_loss_checks_the_grid():
     with pytest.raises(ShapeError, match=r"logits: expected shape \(B, N, N, N\), got \(2, 4, 4, 2\)"):
         voxel_loss(torch.zeros(2, 4, 4, 2), torch.zeros(2, 4, 4, 2))
+    with pytest.raises(ShapeError, match=r"weights: expected shape \(2, 4, 4, 4\) \(the logits'\), got \(2, 4, 4\)"):
+        voxel_loss(torch.zeros(2, 4, 4, 4), torch.zeros(2, 4, 4, 4), weights=torch.ones(2, 4, 4))
+    with pytest.raises(ShapeError, match=r"target: expected shape \(2, 4, 4, 4\) \(the logits'\), got \(2, 8, 8, 8\)"):
+        voxel_loss(torch.zeros(2, 4, 4, 4), torch.zeros(2, 8, 8, 8))
+
+
+def test_voxel_loss_weights_known_answer():
+    logits = torch.tensor([2.0, -1.0]).view(2, 1, 1, 1)
+    target = torch.tensor([True, False]).view(2, 1, 1, 1)
+    pos, neg = math.log(1 + math.exp(-2.0)), math.log(1 + math.exp(-1.0))
+    w = torch.tensor([3.0, 0.5]).view(2, 1, 1, 1)  # times the pos_weight's (2, 1)
+    assert float(voxel_loss(logits, target, weights=w)) == pytest.approx((6 * pos + 0.5 * neg) / 2, rel=1e-6)
+    assert float(voxel_loss(logits, target, weights=torch.ones(2, 1, 1, 1))) == float(voxel_loss(logits, target))
 
 
 # ---------------------------------------------------------------- configs and budget

@@ -101,6 +101,65 @@ def test_resume_continues_from_step_2(runs, rendered, tmp_path, capsys):
         train_image(other, run, resume=True, progress=False, log=lambda *_: None)
 
 
+# ---------------------------------------------------------------- the fine head
+def test_fine_voxel_run_resume_load_and_reconstruct(runs, rendered, tmp_path, capsys):
+    """`train voxel --preset tiny-fine` (a 64^3 head, thin-part weights, reprojection): 2
+    steps, 1 more on resume; the checkpoint loads and reconstructs a render at 64^3,
+    which the program stage reads max-pooled to 32^3."""
+    import numpy as np
+
+    from img2prog.completion.pairs import build_pairs
+    from img2prog.models.sketch import pool_to_grid
+    from img2prog.reconstruct import ImageStage, reconstruct_photo
+
+    run = tmp_path / "fine"
+    capsys.readouterr()
+    assert main(_train_args("voxel", rendered, run, "--preset", "tiny-fine")) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model"]["grid"] == 64 and cfg["model"]["channels"] == [8, 8, 4, 4, 4]
+    assert cfg["thin_weight"] > 0 and cfg["reproject_weight"] > 0
+    (row,) = _log(run)
+    assert set(row) == {"step", "loss", "cpu_hours", "voxel", "reproject_silhouette", "reproject_depth",
+                        "true_sketch"}
+    assert set(row["true_sketch"]) == {"iou", "cd", "empty_predictions", "samples", "iou_by_category", "iou_fine",
+                                       "fine_grid"}
+    assert row["true_sketch"]["fine_grid"] == 64 and 0 <= row["true_sketch"]["iou_fine"] <= 1
+    assert main(_train_args("voxel", rendered, run, "--preset", "tiny-fine", "--steps", "3", "--resume")) == 0
+    out = capsys.readouterr().out
+    assert "at step 2" in out and "(64^3: " in out, out
+    assert load_checkpoint(run / "last.pt", kind="voxel")["step"] == 3 and [r["step"] for r in _log(run)] == [2, 3]
+    head = load_voxel_head(run / "best.pt")
+    assert head.cfg == PRESETS["voxel"]["tiny-fine"].model
+    stage = ImageStage(load_sketch(runs["sketch"] / "best.pt"), head, torch.device("cpu"))
+    view = rendered / "chair" / "000000"
+    import cv2
+
+    rgb = cv2.imread(str(view / "v00_rgb.png"))[..., ::-1].copy()
+    mask = cv2.imread(str(view / "v00_mask.png"), cv2.IMREAD_UNCHANGED) > 0
+    res = reconstruct_photo(stage, rgb, mask=mask)
+    assert res["voxels"].shape == (64, 64, 64)
+    pooled = pool_to_grid(torch.from_numpy(res["voxels"])[None])[0]
+    assert pooled.shape == (32, 32, 32)
+    assert np.array_equal(pooled.numpy(), res["voxels"].reshape(32, 2, 32, 2, 32, 2).max((1, 3, 5)))
+    pairs = build_pairs(rendered, stage, cache=False, progress=False)  # completion pairs: at the program grid
+    assert pairs["prob"].shape == (8, 32, 32, 32)
+
+
+def test_sketch_estimator_at_larger_sizes(rendered, tmp_path):
+    """The sketch estimator trains at 64 px here; the `fine` preset's 256 px runs."""
+    cfg = dataclasses.replace(PRESETS["sketch"]["tiny"], train_set=str(rendered),
+                              model=SketchConfig(size=64, width=4, decoder=(8, 8, 4, 4, 4)))
+    train_image(cfg, tmp_path / "s64", progress=False, log=lambda *_: None)
+    model = load_sketch(tmp_path / "s64" / "best.pt")
+    with torch.no_grad():
+        assert model(torch.rand(1, 3, 64, 64))["depth"].shape == (1, 1, 64, 64)
+    assert PRESETS["sketch"]["fine"].model.size == 256 == PRESETS["voxel"]["fine"].model.size
+    big = SketchEstimator(SketchConfig(size=256, width=4, decoder=(8, 8, 4, 4, 4))).eval()
+    with torch.no_grad():
+        out = big(torch.rand(1, 3, 256, 256))
+    assert out["normal"].shape == (1, 3, 256, 256) and out["silhouette"].shape == (1, 1, 256, 256)
+
+
 # ---------------------------------------------------------------- checkpoint errors
 def test_loading_the_wrong_kind_or_a_broken_checkpoint(runs, tmp_path):
     with pytest.raises(CheckpointError, match="holds a 'voxel' checkpoint, expected 'sketch'") as e:
