@@ -310,8 +310,6 @@ def cmd_train(a) -> int:
             raise InputError(f"--train-set: `train {a.what}` takes one set, got {len(a.train_set)}")
         image["train_set"] = a.train_set[0]
     if a.init is not None:
-        if a.what == "sketch":
-            raise InputError("--init is an option of `train generator|executor|voxel`")
         if not Path(a.init).is_file():
             raise InputError(f"--init {a.init}: no such checkpoint")
         over["init"] = str(a.init)
@@ -491,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--val-set", type=Path, help="sketch/voxel/completion/viewpoint: a held-out rendered set "
                    "(another seed) for the periodic check and best.pt")
     t.add_argument("--sketch", type=Path, help="voxel: a sketch checkpoint whose predictions feed part of each batch")
-    t.add_argument("--init", type=Path, help="generator / executor / voxel: start from the weights of this checkpoint "
+    t.add_argument("--init", type=Path, help="start from the weights of this checkpoint of the same network "
                    "(generator, executor: those whose names and shapes fit)")
     t.add_argument("--threads", type=int, help="torch CPU threads")
     t.add_argument("--device", help="cpu (default), cuda; under torchrun each rank takes its own")

@@ -56,6 +56,7 @@ class ImageTrainConfig(TrainConfig):
     eval_every: int = 500
     eval_count: int = 300
     ckpt_every: int = 100
+    init: str = ""  # start from the weights of this checkpoint of the same kind (e.g. a 128 px sketch for a 256 px one)
 
     @classmethod
     def from_dict(cls, d: dict):
@@ -86,7 +87,6 @@ class VoxelTrainConfig(ImageTrainConfig):
     predicted_share: float = 0.5
     depth_noise: float = 0.01  # world units
     normal_noise: float = 0.05
-    init: str = ""  # start from the weights of this voxel-head checkpoint
     thin_weight: float = 0.0  # alpha of thin_weights (0 = off)
     reproject_weight: float = 0.0  # weight of the reprojection loss (0 = off)
     reproject_size: int = 0  # its picture side (0 = the head's grid)

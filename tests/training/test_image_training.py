@@ -220,7 +220,7 @@ def test_sketch_loss_decreases_on_a_tiny_overfit_set(rendered):
     (["train", "generator", "--preset", "tiny", "--train-set", "{set}", "--out", "{tmp}/r"],
      "--train-set, --val-set and --sketch are options of `train sketch|voxel|completion|viewpoint`"),
     (["train", "sketch", "--preset", "tiny", "--train-set", "{set}", "--init", "{voxel}", "--out", "{tmp}/r"],
-     "--init is an option of `train generator|executor|voxel`"),
+     "holds a 'voxel' checkpoint, expected 'sketch'"),
     (["train", "generator", "--preset", "tiny", "--init", "{tmp}/none.pt", "--out", "{tmp}/r"],
      "--init {tmp}/none.pt: no such checkpoint"),
     (["train", "sketch", "--preset", "tiny", "--out", "{tmp}/r"], "no training set: give --train-set"),
@@ -250,3 +250,15 @@ def test_ddp_two_processes(rendered, runs, tmp_path, free_port):
     assert load_checkpoint(out / "last.pt", kind="sketch")["step"] == 2
     assert (out / "best.pt").is_file()
     assert [row["step"] for row in _log(out)] == [2]  # rank 0 alone evaluates and logs
+
+
+def test_sketch_warm_start_copies_every_weight(runs, rendered, tmp_path):
+    """--init on a sketch run: with a zero learning rate the run ends on the weights it started from."""
+    init = runs["sketch"] / "best.pt"
+    cfg = dataclasses.replace(PRESETS["sketch"]["tiny"], train_set=str(rendered), val_set="", init=str(init),
+                              lr=0.0, lr_final=0.0)
+    lines = []
+    train_image(cfg, tmp_path / "warm", progress=False, log=lines.append)
+    assert any(ln.startswith(f"warm start from {init}; new: none") for ln in lines), lines
+    want, got = (dict(load_sketch(p).named_parameters()) for p in (init, tmp_path / "warm" / "last.pt"))
+    assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)  # (batch-norm statistics move)
