@@ -166,6 +166,14 @@ def cmd_bench(a) -> int:
 def cmd_evaluate(a) -> int:
     import torch
 
+    if a.what == "real":
+        from img2prog.cli.adapt_commands import cmd_evaluate_real
+
+        return cmd_evaluate_real(a)
+    for opt in ("pix3d", "out", "adapted"):
+        if getattr(a, opt) is not None:
+            raise InputError(f"--{opt} is an option of `evaluate real`")
+
     if a.threads:
         torch.set_num_threads(a.threads)
     dev = _device(a.device)
@@ -443,9 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=cmd_infer)
 
-    ev = sub.add_parser("evaluate", help="held-out evaluation of the generator, the neural executor or the "
-                                         "completion generator")
-    ev.add_argument("what", choices=["generator", "executor", "completion"])
+    ev = sub.add_parser("evaluate", help="held-out evaluation of the generator, the neural executor, the "
+                                         "completion generator, or generators on real shapes (real)")
+    ev.add_argument("what", choices=["generator", "executor", "completion", "real"])
     ev.add_argument("--renders", type=Path, help="completion: a rendered set whose image-stage pairs are scored")
     ev.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     _second_options(ev, "generator: ")
@@ -467,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "usable core from 4 batches on)")
     ev.add_argument("--device")
     ev.add_argument("--quiet", action="store_true")
+    from img2prog.cli.adapt_commands import add_real_options
+
+    add_real_options(ev)
     ev.set_defaults(run=cmd_evaluate)
 
     t = sub.add_parser("train", help="train the program generator, the neural program executor, "
@@ -525,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     from img2prog.cli.image_commands import add_parsers as add_image_parsers  # reconstruct, evaluate-image
 
     add_image_parsers(sub)
+    from img2prog.cli.adapt_commands import add_parsers as add_adapt_parsers  # adapt
+
+    add_adapt_parsers(sub)
     from img2prog.cli.photo_commands import add_parsers as add_photo_parsers  # photo, compare
 
     add_photo_parsers(sub)
