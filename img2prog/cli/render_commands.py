@@ -46,9 +46,9 @@ def _pix3d_options(a) -> tuple[tuple[str, ...], int, tuple[str, ...] | None]:
         if not models:
             raise Img2ProgError("--pix3d-models: expected a comma list of category/NAME, got none")
     if a.categories is None and models is not None:
-        from img2prog.render.pix3d import PIX3D_CATEGORIES, check_train_models
+        from img2prog.render.pix3d import PIX3D_CATEGORIES, check_models
 
-        check_train_models(a.pix3d, models)
+        check_models(a.pix3d, models, half=a.pix3d_half)
         cats = tuple(dict.fromkeys(PIX3D_CATEGORIES[m.split("/", 1)[0]] for m in models))
     else:
         cats = parse_categories(a.categories or "chair,table")
@@ -65,11 +65,11 @@ def cmd_render_dataset(a) -> int:
 
     cats, count, models = _pix3d_options(a)
     cfg = RenderSetConfig(cats, count, a.views, a.size, a.seed, a.jitter, style=a.style,
-                          pix3d=a.pix3d, pix3d_models=models)
+                          pix3d=a.pix3d, pix3d_models=models, pix3d_half=a.pix3d_half)
     shard = parse_shard(a.shard)
     res = write_render_set(a.out, cfg, shard=shard, workers=a.workers, progress=not a.quiet)
     part = f" (shard {shard[0]}/{shard[1]})" if shard[1] > 1 else ""
-    what = "Pix3D train-half models" if cfg.pix3d is not None else "programs"
+    what = f"Pix3D {cfg.pix3d_half}-half models" if cfg.pix3d is not None else "programs"
     print(f"{a.out}: {res['samples']} samples{part} = {res['programs']} {what} x {cfg.views} views of "
           f"{','.join(cfg.categories)} at {cfg.size}x{cfg.size}, style {cfg.style}, seed {cfg.seed}; "
           f"{res['rendered']} rendered, {res['skipped']} already there; index {res['index']}")
@@ -183,7 +183,9 @@ def add_parsers(sub) -> None:
                    help="render this Pix3D folder's train-half models (model/*/*/voxel.mat, split.json); "
                         "desk -> table, bookcase and wardrobe -> cabinet")
     r.add_argument("--pix3d-models", default=None, metavar="LIST",
-                   help="with --pix3d: only these train-half models (comma list of category/NAME)")
+                   help="with --pix3d: only these models (comma list of category/NAME)")
+    r.add_argument("--pix3d-half", choices=("train", "test"), default="train",
+                   help="with --pix3d: the split's half (test: a set to evaluate on, which every trainer refuses)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", required=True, type=Path, help="set folder (made if missing; rerun to resume)")
     r.add_argument("--workers", type=int, default=1, help="processes, one renderer each (default 1)")

@@ -45,14 +45,17 @@ TEST_SEED = C.RENDER_TEST_SEED
 
 def refuse_test_set(root: str | os.PathLike) -> None:
     """Raise :class:`InputError` if ``root`` is a rendered set of seed :data:`TEST_SEED`
-    (what the completion and viewpoint trainers call on every set they are given)."""
+    or of the Pix3D test half (what every trainer calls on every set it is given)."""
     path = Path(root) / "dataset.json"
     try:
-        seed = json.loads(path.read_text())["config"]["seed"]
+        config = json.loads(path.read_text())["config"]
+        seed = config["seed"]
     except (OSError, ValueError, KeyError, TypeError):
         raise InputError(f"{root}: not a rendered set (no readable dataset.json)") from None
     if seed == TEST_SEED:
         raise InputError(f"{root}: a seed-{TEST_SEED} set is the held-out test set; train and validate on other seeds")
+    if config.get("pix3d_half") == "test":
+        raise InputError(f"{root}: a set of the Pix3D test half is for evaluation only; train on the train half")
 
 
 def _imread(path: Path) -> np.ndarray:

@@ -88,6 +88,7 @@ class RenderSetConfig:
     style: str = "flat"
     pix3d: str | None = None
     pix3d_models: tuple[str, ...] | None = None
+    pix3d_half: str = "train"  # "test": a set to evaluate on only (every trainer refuses it)
 
     def __post_init__(self):
         from img2prog.data.sampling import CATEGORIES
@@ -127,6 +128,8 @@ class RenderSetConfig:
                                 f"{','.join(BACKGROUND_KINDS)}, got {','.join(bgs)}")
         if self.pix3d_models is not None and self.pix3d is None:
             raise Img2ProgError("pix3d_models: expected a Pix3D folder (pix3d) too, got none")
+        if self.pix3d_half not in ("train", "test") or (self.pix3d_half == "test" and self.pix3d is None):
+            raise Img2ProgError(f"pix3d_half: expected train, or test with a Pix3D folder, got {self.pix3d_half!r}")
         if self.pix3d is not None:
             object.__setattr__(self, "pix3d", str(self.pix3d))
             if self.pix3d_models is not None:
@@ -134,10 +137,10 @@ class RenderSetConfig:
             self.pix3d_selection()  # refuses test-half models here, before anything is written
 
     def pix3d_selection(self) -> dict[str, tuple[str, ...]]:
-        """``{category: (Pix3D model, ...)}`` of a Pix3D set (train half only)."""
+        """``{category: (Pix3D model, ...)}`` of a Pix3D set (of its half)."""
         from img2prog.render.pix3d import select_models
 
-        return select_models(self.pix3d, self.categories, self.count, self.pix3d_models)
+        return select_models(self.pix3d, self.categories, self.count, self.pix3d_models, half=self.pix3d_half)
 
     @property
     def programs(self) -> int:
@@ -159,6 +162,8 @@ class RenderSetConfig:
         for k in ("pix3d", "pix3d_models"):
             if d[k] is None:
                 del d[k]
+        if d["pix3d_half"] == "train":
+            del d["pix3d_half"]
         if d.get("pix3d_models") is not None:
             d["pix3d_models"] = list(d["pix3d_models"])
         return d
@@ -351,11 +356,11 @@ def _render_pix3d_unit(renderer, cfg: RenderSetConfig, root: Path, category: str
     from img2prog.render.pix3d import PIX3D_CITATION, pix3d_shape
 
     name = cfg.pix3d_selection()[category][index]
-    parts, canonical = pix3d_shape(cfg.pix3d, name)
+    parts, canonical = pix3d_shape(cfg.pix3d, name, half=cfg.pix3d_half)
     meta, canonical, views = _render_shape(renderer, parts, canonical, shape_rng, view_rngs, size=cfg.size,
                                            backgrounds=cfg.backgrounds, jitter=cfg.jitter, style=cfg.style)
     meta.update(category=category, index=index, seed=cfg.seed, template="pix3d", variant=None,
-                pix3d={"model": name, "source": PIX3D_CITATION, "half": "train"},
+                pix3d={"model": name, "source": PIX3D_CITATION, "half": cfg.pix3d_half},
                 depth_scale=C.RENDER_DEPTH_SCALE, size=cfg.size)
     _write_program(root, program_dir(category, index), None, _jsonable(meta), canonical, views)
 
@@ -457,7 +462,7 @@ def _prepare_out(out: Path, cfg: RenderSetConfig) -> None:
     if cfg.pix3d is not None:
         from img2prog.render.pix3d import PIX3D_CITATION, split_digest
 
-        want["pix3d"] = {"source": PIX3D_CITATION, "half": "train", "split_sha1": split_digest(cfg.pix3d),
+        want["pix3d"] = {"source": PIX3D_CITATION, "half": cfg.pix3d_half, "split_sha1": split_digest(cfg.pix3d),
                          "models": {c: list(v) for c, v in cfg.pix3d_selection().items()}}
     path = out / DATASET_FILE
     if path.exists():

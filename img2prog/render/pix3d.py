@@ -93,16 +93,36 @@ def check_train_models(root: str | os.PathLike, names) -> tuple[str, ...]:
     return tuple(out)
 
 
+def check_models(root: str | os.PathLike, names, *, half: str = "train") -> tuple[str, ...]:
+    """:func:`check_train_models` for ``half="train"``; for ``"test"`` (a set rendered
+    only to be evaluated on, that every trainer refuses), ``names`` if each is a
+    test-half model with a template category."""
+    if half == "train":
+        return check_train_models(root, names)
+    if half != "test":
+        raise InputError(f"pix3d half {half!r}: expected train or test")
+    _, test = load_split(root)
+    for name in names:
+        if name not in set(test):
+            raise InputError(f"pix3d model {name!r}: expected a test-half model of split.json (--pix3d-half test)")
+        if name.split("/", 1)[0] not in PIX3D_CATEGORIES:
+            raise InputError(f"pix3d model {name!r}: expected a category of {', '.join(PIX3D_CATEGORIES)}")
+    return tuple(names)
+
+
 def _order(name: str) -> str:
     return hashlib.sha1(f"img2prog-render:{name}".encode()).hexdigest()
 
 
-def select_models(root: str | os.PathLike, categories, count: int, models=None) -> dict[str, tuple[str, ...]]:
-    """The train-half models a set renders: ``{template category: (name, ...)}``, up to
-    ``count`` per category; ``models`` (names) instead of all the train half."""
-    train, _ = load_split(root)
-    pool = check_train_models(root, models) if models is not None else tuple(
-        n for n in train if n.split("/", 1)[0] in PIX3D_CATEGORIES)
+def select_models(root: str | os.PathLike, categories, count: int, models=None, *,
+                  half: str = "train") -> dict[str, tuple[str, ...]]:
+    """The models of ``half`` a set renders: ``{template category: (name, ...)}``, up to
+    ``count`` per category; ``models`` (names) instead of all the half."""
+    train, test = load_split(root)
+    if half not in ("train", "test"):
+        raise InputError(f"pix3d half {half!r}: expected train or test")
+    pool = check_models(root, models, half=half) if models is not None else tuple(
+        n for n in (train if half == "train" else test) if n.split("/", 1)[0] in PIX3D_CATEGORIES)
     if models is not None:
         outside = [n for n in pool if PIX3D_CATEGORIES[n.split("/", 1)[0]] not in categories]
         if outside:
@@ -122,8 +142,8 @@ def _voxel_path(root: str | os.PathLike, name: str) -> Path:
     return Path(root) / "model" / name / "voxel.mat"
 
 
-def pix3d_shape(root: str | os.PathLike, name: str):
-    """``(parts, voxels)`` of one train-half model: ``parts`` as
+def pix3d_shape(root: str | os.PathLike, name: str, *, half: str = "train"):
+    """``(parts, voxels)`` of one model of ``half``: ``parts`` as
     :func:`img2prog.render.scene.shape_parts` gives them (one part, ``Shape``,
     per-vertex normals (F, 3, 3)), ``voxels`` (32, 32, 32) bool in the program frame."""
     import skimage.measure
@@ -132,7 +152,7 @@ def pix3d_shape(root: str | os.PathLike, name: str):
     from img2prog.io.voxels import frame_box, load_voxels, normalize_to_frame
     from img2prog.render.camera import voxel_to_world
 
-    check_train_models(root, [name])
+    check_models(root, [name], half=half)
     raw = load_voxels(_voxel_path(root, name))
     if not raw.any():
         raise InputError(f"{_voxel_path(root, name)}: expected an occupied grid, got an empty one")

@@ -406,6 +406,11 @@ def train_image(cfg: ImageTrainConfig, out: str | Path, *, resume: bool = False,
 
     if not cfg.train_set:
         raise InputError("no training set: give --train-set (a folder from img2prog render-dataset)")
+    from img2prog.data.rendered import refuse_test_set
+
+    for s in (cfg.train_set, cfg.val_set):
+        if s and (Path(s) / "dataset.json").is_file():  # (a missing set fails with its own message later)
+            refuse_test_set(s)
     task = _SketchTask if isinstance(cfg, SketchTrainConfig) else _VoxelTask
     return run(cfg, lambda dev, show: task(cfg, dev, show), out, resume=resume, device=device, progress=progress,
                log=log)

@@ -257,3 +257,26 @@ def test_pix3d_set_holds_only_train_models(pix3d_root, tmp_path):
     assert ds[0]["voxels"].shape == (1, 32, 32, 32)
     with pytest.raises(InputError, match="has no program"):
         ds.program(0)
+
+
+@needs_pyrender
+def test_pix3d_test_half_renders_only_to_be_evaluated_on(pix3d_root, tmp_path):
+    """--pix3d-half test renders test-half models (nothing else), and every trainer refuses the set."""
+    from img2prog.cli.main import main
+    from img2prog.render.dataset import RenderSetConfig, read_index, write_render_set
+    from img2prog.render.pix3d import load_split
+
+    train, test = load_split(pix3d_root)
+    cfg = RenderSetConfig(("chair",), 1, views=1, size=SIZE, seed=0, style="photo", pix3d=str(pix3d_root),
+                          pix3d_half="test")
+    write_render_set(tmp_path / "s", cfg, progress=False)
+    info = json.loads((tmp_path / "s" / "dataset.json").read_text())
+    assert info["pix3d"]["half"] == "test" and info["config"]["pix3d_half"] == "test"
+    (model,) = info["pix3d"]["models"]["chair"]
+    assert model in test and model not in train and len(read_index(tmp_path / "s")) == 1
+    for what in ("sketch", "voxel", "completion", "viewpoint"):
+        assert main(["train", what, "--preset", "tiny", "--train-set", str(tmp_path / "s"), "--out",
+                     str(tmp_path / what), "--quiet"]) == 2
+        assert not (tmp_path / what).exists()
+    with pytest.raises(InputError, match="test-half model"):
+        RenderSetConfig(("chair",), 1, pix3d=str(pix3d_root), pix3d_models=(train[0],), pix3d_half="test")
