@@ -542,6 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
     from img2prog.cli.photo_commands import add_parsers as add_photo_parsers  # photo, compare
 
     add_photo_parsers(sub)
+    from img2prog.cli.serve_commands import add_parsers as add_serve_parsers  # serve
+
+    add_serve_parsers(sub)
     return p
 
 
