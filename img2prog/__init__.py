@@ -10,6 +10,7 @@ The small API (heavy modules load on first use)::
     shape = img2prog.load("voxel.mat")      # (32, 32, 32) bool in the program frame
     scores = img2prog.metrics(shape, vox[0])
     res = img2prog.photo("chair.png", mask="chair_mask.png")  # photo -> program completing the raw voxels
+    script = img2prog.export.to_scad(prog)  # an OpenSCAD script drawing what execute draws
 """
 from __future__ import annotations
 
@@ -80,9 +81,10 @@ def _photo_models(device: str):
 
 def __getattr__(name: str):
     # ``img2prog.metrics(a, b)``: the metrics package is callable (IoU, CD, EMD,
-    # stable, connected of the prediction); loaded on first use.
-    if name == "metrics":
+    # stable, connected of the prediction); ``img2prog.export.to_scad(prog)``: the
+    # exports (OpenSCAD, meshes, JSON); each loaded on first use.
+    if name in ("metrics", "export"):
         import importlib
 
-        return importlib.import_module("img2prog.metrics")
+        return importlib.import_module(f"img2prog.{name}")
     raise AttributeError(f"module 'img2prog' has no attribute {name!r}")

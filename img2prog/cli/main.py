@@ -545,6 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     from img2prog.cli.serve_commands import add_parsers as add_serve_parsers  # serve
 
     add_serve_parsers(sub)
+    from img2prog.cli.export_commands import add_parsers as add_export_parsers  # export
+
+    add_export_parsers(sub)
     return p
 
 

@@ -424,3 +424,25 @@ RENDER_TEST_SEED: int = 2
 """Render seed of the held-out test set (the image stage trains on seed 0 and validates
 on 1, the completion stage on 3 and 4): reported on, never trained on or used to choose
 a checkpoint; the completion and viewpoint trainers refuse it."""
+
+# ---------------------------------------------------------------- export (img2prog export)
+EXPORT_SUFFIXES: dict[str, tuple[str, ...]] = {"scad": (".scad",), "obj": (".obj",), "glb": (".glb",),
+                                               "json": (".json", ".jsonl")}
+"""``img2prog export --to`` formats and the file extensions each writes."""
+SCAD_DISC_FACETS: int = 64
+"""Sides of an exported disc's polygon, drawn around the circle of 1.01 r: every voxel
+centre within 1.01 r lies inside it and none outside lies inside up to r = 20 (with 48
+sides some are from r = 14 on)."""
+SCAD_SEGMENT_FACETS: int = 64
+"""Sides of an exported segment's cylinder, drawn around the circle of radius r + eps:
+every voxel centre within r is inside; one outside, within r / cos(180 / 64) (0.12 %
+more), may be taken in (none of a template's; 2-4 voxels of 700 on some long random
+segments of r = 3)."""
+SCAD_EPS: float = 1e-4
+"""An exported segment is grown by this much at its radius and both ends: the executor's
+tests are closed (a voxel centre at exactly r, or on an end face, is on), a rendered
+solid's boundary is not reliably; on 32^3 no centre beyond an end face lies within 0.018
+of it, and rendered vertices (binary STL, float32) are good to 1e-5."""
+SCAD_MIN_IOU: float = 0.99
+"""The exported OpenSCAD script, rendered and voxelised, agrees with the executor at least
+this well (the acceptance check of ``img2prog.export.check``)."""
