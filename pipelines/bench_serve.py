@@ -1,4 +1,4 @@
-"""Thin entrypoint: `python pipelines/bench_serve.py [EDITS]` times edits of `img2prog serve`
+"""Thin entrypoint: `python pipelines/bench_serve.py [EDITS]` (as `img2prog bench serve --count EDITS`) times edits of `img2prog serve`
 (POST /api/execute round trips; see img2prog/serve/bench.py) and prints them as JSON."""
 import json
 import sys

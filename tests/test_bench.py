@@ -35,3 +35,14 @@ def test_bench_executor_reports_warm_cold_and_object_rates():
     assert set(out["shapes_per_s"]) == {f"{k}_{b}" for k in ("blocks_batch", "programs_batch") for b in (1, 3)} | {
         "blocks_batch_1_cold", "blocks_batch_3_cold"}
     assert all(v > 0 for v in out["shapes_per_s"].values())
+
+
+def test_bench_serve_times_edits_through_the_cli(capsys):
+    import json
+
+    from img2prog.cli.main import main
+
+    assert main(["bench", "serve", "--count", "3"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["edits"] == 3 and 0 < res["round_trip_ms"]["median"] <= res["round_trip_ms"]["max"]
+    assert res["response_bytes_median"] > 0

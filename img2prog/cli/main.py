@@ -147,6 +147,10 @@ def cmd_bench(a) -> int:
 
         print(json.dumps(bench_photo(runs=a.count or 3, batch=(a.batch or [32])[0], seed=a.seed,
                                      device=None if a.device is None else _device(a.device)), indent=1))
+    elif a.what == "serve":
+        from img2prog.serve.bench import bench_edits
+
+        print(json.dumps(bench_edits(a.count or 200), indent=1))
     elif a.what.startswith("train-"):
         from img2prog.bench import bench_train
 
@@ -508,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=cmd_train)
 
     b = sub.add_parser("bench", help="benchmarks (speed figures for the README)")
-    b.add_argument("what", choices=["executor", "infer", "render", "photo", "train-generator", "train-executor"])
+    b.add_argument("what", choices=["executor", "infer", "render", "photo", "serve", "train-generator", "train-executor"])
     b.add_argument("--weights", help="generator checkpoint for `bench infer` (default: shipped)")
     _second_options(b, "infer: ")
     b.add_argument("--refine", type=int, metavar="K", help="infer: " + REFINE_HELP)
