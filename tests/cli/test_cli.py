@@ -10,14 +10,7 @@ from img2prog.cli.main import main
 from img2prog.dsl import parse_program, to_labels
 from img2prog.io.voxels import load_voxels
 
-TABLE = """\
-Draw(Top, Rectangle, P=(7, 0, 0), G=(2, 10, 12))
-For(2, Translation, u=(0, 0, 20))
-  For(2, Translation, u=(0, 16, 0))
-    Draw(Leg, Cuboid, P=(-16, -9, -11), G=(23, 2, 2))
-  EndFor
-EndFor
-"""
+from shared_programs import TABLE  # noqa: E402
 
 
 @pytest.fixture

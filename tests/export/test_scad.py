@@ -24,14 +24,7 @@ COUNT = int(os.environ.get("IMG2PROG_SCAD_COUNT", "15"))
 needs_openscad = pytest.mark.skipif(openscad_path() is None,
                                     reason="openscad is absent (apt-get install openscad): scripts not rendered")
 
-TABLE = """\
-Draw(Top, Rectangle, P=(7, 0, 0), G=(2, 10, 12))
-For(2, Translation, u=(0, 0, 20))
-  For(2, Translation, u=(0, 16, 0))
-    Draw(Leg, Cuboid, P=(-16, -9, -11), G=(23, 2, 2))
-  EndFor
-EndFor
-"""
+from shared_programs import TABLE  # noqa: E402
 
 STAR = """\
 Draw(Top, Circle, P=(-2, 0, 0), G=(3, 9))

@@ -12,14 +12,7 @@ import numpy as np
 
 from img2prog.serve import make_server
 
-TABLE = """\
-Draw(Top, Rectangle, P=(7, 0, 0), G=(2, 10, 12))
-For(2, Translation, u=(0, 0, 20))
-  For(2, Translation, u=(0, 16, 0))
-    Draw(Leg, Cuboid, P=(-16, -9, -11), G=(23, 2, 2))
-  EndFor
-EndFor
-"""
+from shared_programs import TABLE  # noqa: E402
 
 SUMMARY_SIZE = (8 + 7 * (256 + 8), 8 + 19 + 256 + 8)  # summary_picture's layout at tile 256
 CROP_RGB = (200, 30, 60)
