@@ -29,7 +29,8 @@ def cmd_adapt(a) -> int:
     if a.method is not None and a.method not in METHODS:  # (argparse checks it; the API may not)
         raise InputError(f"--method {a.method!r}: expected one of {', '.join(METHODS)}")
     over = {k: v for k, v in {"method": a.method, "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
-                              "rounds": a.rounds, "eval_every": a.eval_every}.items() if v is not None}
+                              "rounds": a.rounds, "eval_every": a.eval_every,
+                              "template_share": a.template_share}.items() if v is not None}
     if a.method == "ga" and a.preset == "default" and a.lr is None:
         over["lr"], over["lr_final"] = PRESETS["ga"].lr, PRESETS["ga"].lr_final  # the paper's rate
     for k in ("steps", "batch", "rounds", "eval_every"):
@@ -109,6 +110,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--batch", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--rounds", type=int, help="st / lest / mix: times the programs are inferred again")
+    p.add_argument("--template-share", type=float, help="of each batch, template programs (default 0.25)")
     p.add_argument("--eval-every", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--init", type=Path, help="start from this generator checkpoint (default: the shipped one)")

@@ -443,7 +443,9 @@ def unroll_inputs(probs: torch.Tensor, args: torch.Tensor) -> tuple[torch.Tensor
     owner = torch.repeat_interleave(torch.arange(M, device=dev), count)
     R = owner.shape[0]
     q = torch.arange(R, device=dev) - (count.cumsum(0) - count).index_select(0, owner)  # copy index in its block
-    k, inn = kind.index_select(0, owner), inner.index_select(0, owner)
+    # (a nested loop whose inner count rounds to 0 -- soft arguments in guided adaptation --
+    # has one blank copy: divide by 1 there)
+    k, inn = kind.index_select(0, owner), inner.clamp(min=1).index_select(0, owner)
     step = (k >= 2).long() + (k == 3).long()  # where the primitive sits
     cp = probs[owner, step]
     ca = args[owner, step]

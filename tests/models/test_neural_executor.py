@@ -302,6 +302,22 @@ def test_unroll_inputs_matches_the_symbolic_unrolling():
     assert (block_kind_names(blocks) == "compound").sum() > 100 and len(owner) > len(blocks)
 
 
+def test_a_nested_loop_run_zero_times_draws_nothing():
+    """An inner loop count that rounds to 0 (soft arguments, as guided adaptation feeds
+    them) gives one vacant copy, not a division by zero."""
+    from img2prog.models.neural_executor import unroll_inputs
+
+    block = torch.zeros(2, 3, 8, dtype=torch.long)
+    block[:, 0] = torch.tensor([C.ID_TRANSLATE, 2, 0, 4, 0, 0, 0, 0])
+    block[:, 1] = torch.tensor([C.ID_TRANSLATE, 2, 0, 0, 4, 0, 0, 0])
+    block[:, 2] = torch.tensor([C.ID_LEG_CUBOID, -16, -8, -8, 10, 2, 2, 0])
+    tok, args = clean_inputs(block)
+    args[0, 1, 0] = 0.3  # rounds to 0
+    cp, ca, owner = unroll_inputs(torch.nn.functional.one_hot(tok, C.VOCAB_SIZE).float(), args)
+    assert owner.tolist() == [0, 1, 1, 1, 1]
+    assert cp[0].argmax() == 0 and not ca[0].any() and (cp[1:].argmax(-1) == C.ID_LEG_CUBOID).all()
+
+
 def test_a_loop_is_the_max_of_its_copies():
     model = tiny_model()
     block = torch.zeros(1, 3, 8, dtype=torch.long)
