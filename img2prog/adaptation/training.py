@@ -59,6 +59,10 @@ class AdaptConfig(TrainConfig):
     template_share: float = 0.25  # of each batch: template programs, teacher-forced
     val_share: float = 0.1  # of the shapes: held out for the periodic check (best.pt)
     mirror: bool = True  # ga: a shape mirrored left-right (a2) half the time
+    # the encoder's batch norms keep the templates' statistics (measured: left to follow
+    # batches of real shapes, they cut the network-alone exact share on templates from
+    # 0.845 to 0.135-0.43 within 100-300 steps, even at lr 2e-5)
+    frozen_norms: bool = True
     refine: int = C.REFINE_SLOTS  # the search that makes self-training's programs
     polish: int = C.POLISH_ROUNDS
     retry: int = C.RETRY_BLOCKS
@@ -189,7 +193,14 @@ class _AdaptTask(_GeneratorTask):
         canv, live = teacher_canvases(blocks, size=cfg.model.grid)
         return "teacher", blocks, canv, live, target
 
+    def _freeze_norms(self, model) -> None:
+        if self.cfg.frozen_norms:
+            for m in model.modules():
+                if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+
     def loss(self, model, batch):
+        self._freeze_norms(model)
         if batch[0] == "teacher":
             return super().loss(model, batch[1:])
         _, x, tpl = batch
@@ -210,6 +221,7 @@ class _AdaptTask(_GeneratorTask):
         net.eval()
         blocks = net.infer(x)["blocks"]  # greedy: the decoding stays discrete
         net.train(was)
+        self._freeze_norms(net)
         canv, live = teacher_canvases(blocks, size=self.cfg.model.grid)
         with autocast(self.dev, enabled=self.cfg.bf16):
             logits, arg_logits = model(x, canv.unsqueeze(2), blocks, live)

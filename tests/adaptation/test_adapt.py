@@ -173,3 +173,20 @@ def test_nearest_template_is_the_best_of_the_bank():
     for s, v, b in zip(shapes, vox, best):
         want = max(iou(s, t) for t in bank)
         assert abs(b - want) < 1e-6 and abs(iou(s, v) - want) < 1e-6
+
+
+@pytest.mark.parametrize("method", ["ga", "st"])
+def test_batch_norm_statistics_stay_the_templates(method, tree, tiny_executor, tmp_path):
+    """A training step moves the weights but leaves the encoder's running statistics."""
+    from dataclasses import replace
+
+    from img2prog.adaptation.training import PRESETS, _AdaptTask
+
+    cfg = replace(PRESETS["tiny"], method=method, shapes=(str(tree["root"] / "model"),), executor=str(tiny_executor))
+    task = _AdaptTask(cfg, torch.device("cpu"), tmp_path, log=lambda s: None)
+    task.model.train()
+    before = {k: v.clone() for k, v in task.model.state_dict().items() if "running" in k}
+    loss, _ = task.loss(task.model, task.batch(0, 0))
+    loss.backward()
+    after = task.model.state_dict()
+    assert before and all(torch.equal(v, after[k]) for k, v in before.items())
