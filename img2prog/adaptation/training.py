@@ -139,8 +139,11 @@ class _AdaptTask(_GeneratorTask):
         model.eval()
         blocks = []
         for s in range(0, len(self.x), 64):
+            # not settled: the canonical form is not how the network writes programs (measured on
+            # template shapes: teacher-forced loss 0.015 on its own searched programs, 5.8 on
+            # the same programs settled), and training on it un-teaches the templates
             blocks.append(model.infer(self.x[s:s + 64].float(), refine=cfg.refine, polish=cfg.polish,
-                                      retry=cfg.retry)["blocks"])
+                                      retry=cfg.retry, settle=False)["blocks"])
         model.train(was)
         blocks = torch.cat(blocks)
         iou = iou_batch(self.x[:, 0], execute(blocks, size=cfg.model.grid))

@@ -190,3 +190,37 @@ def test_batch_norm_statistics_stay_the_templates(method, tree, tiny_executor, t
     loss.backward()
     after = task.model.state_dict()
     assert before and all(torch.equal(v, after[k]) for k, v in before.items())
+
+
+def test_self_training_programs_are_written_as_the_network_writes_them(tmp_path):
+    """Round programs are the search's, not settled: on template shapes the shipped
+    generator's teacher-forced loss on them is that of the templates' own labels (the
+    settled form costs it 5.8, and training on it un-teaches the templates)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from img2prog.adaptation.training import PRESETS, _AdaptTask
+    from img2prog.data.programs import sample_blocks
+    from img2prog.executor.symbolic import execute
+    from img2prog.inference import shipped_weights
+    from img2prog.losses.program import generator_loss
+    from img2prog.models.generator import GeneratorConfig, teacher_canvases
+    from img2prog.training.checkpoint import load_matching
+
+    raw, _ = sample_blocks({"chair": 1.0, "table": 1.0}, 8, [5, 0], settle=False)
+    vox = execute(torch.from_numpy(raw)).numpy()
+    np.savez(tmp_path / "shapes.npz", voxels=vox)
+    init = shipped_weights("generator")
+    conf = load_checkpoint(init, kind="generator")["config"]
+    cfg = replace(PRESETS["tiny"], method="st", shapes=(str(tmp_path / "shapes.npz"),), val_share=0.0,
+                  model=GeneratorConfig.from_dict(conf["model"] if "model" in conf else conf))
+    task = _AdaptTask(cfg, torch.device("cpu"), tmp_path / "run", log=lambda s: None)
+    load_matching(task.model, init, kind="generator")
+    (tmp_path / "run").mkdir()
+    blocks = task._round_pairs(0)["blocks"]
+    target = task.x.float()  # st: the shape itself
+    canv, live = teacher_canvases(blocks)
+    with torch.no_grad():
+        loss, _ = generator_loss(*task.model.eval()(target, canv.unsqueeze(2), blocks, live), blocks, live)
+    assert float(loss) < 0.2, float(loss)
