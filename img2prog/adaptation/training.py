@@ -134,6 +134,8 @@ class _AdaptTask(_GeneratorTask):
         from img2prog.executor.symbolic import execute
         from img2prog.metrics.shape import iou_batch
 
+        if self.pairs is None and r > 0:  # resumed in a later round: the buffer the last round left
+            self.pairs = self._round_pairs(r - 1)
         cfg, model = self.cfg, self.model
         was = model.training
         model.eval()

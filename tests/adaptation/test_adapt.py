@@ -4,6 +4,7 @@ the CLI, resume, guided adaptation's gradient, and `evaluate real` on a small tr
 Pix3D (Sun et al., CVPR 2018, CC BY 4.0) models from shared/data/pix3d are used."""
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,8 +20,7 @@ TRAIN = ["chair/IKEA_HERMAN", "table/IKEA_LACK_1", "bed/IKEA_BEDDINGE", "sofa/IK
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
     """A Pix3D tree of four train-half and two test-half models (the real split's halves)."""
-    from conftest import PIX3D as pix3d_root
-
+    pix3d_root = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "pix3d"  # as conftest.py's
     if not pix3d_root.is_dir():
         pytest.skip(f"real data not found at {pix3d_root}")
     root = tmp_path_factory.mktemp("pix3d")
