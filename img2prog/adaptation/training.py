@@ -46,14 +46,14 @@ class AdaptConfig(TrainConfig):
 
     model_cls = GeneratorConfig
     model: GeneratorConfig = field(default_factory=GeneratorConfig)
-    method: str = "mix"
+    method: str = "ga"
     shapes: tuple = ()  # files and folders of real shapes (a Pix3D tree: its train half only)
     init: str = "shipped"  # warm start: "shipped", a generator checkpoint, or "" (from scratch)
     executor: str = "shipped"  # ga: the frozen neural program executor
-    steps: int = 1500
+    steps: int = 300
     batch: int = 32
-    lr: float = 1e-4  # ga: the paper's 2e-5 (PRESETS)
-    lr_final: float = 1e-5
+    lr: float = 2e-5  # the paper's (guided adaptation)
+    lr_final: float = 2e-6
     warmup: int = 50
     rounds: int = 3  # st / lest / mix: programs inferred again this many times over the run
     template_share: float = 0.25  # of each batch: template programs, teacher-forced
@@ -66,7 +66,7 @@ class AdaptConfig(TrainConfig):
     refine: int = C.REFINE_SLOTS  # the search that makes self-training's programs
     polish: int = C.POLISH_ROUNDS
     retry: int = C.RETRY_BLOCKS
-    eval_every: int = 250
+    eval_every: int = 100
     eval_count: int = 200  # template shapes of the periodic check (exact share)
     ckpt_every: int = 50
 
@@ -83,8 +83,11 @@ class AdaptConfig(TrainConfig):
 _TINY = GeneratorConfig(grid=16, channels=(8, 8, 16), feature=32, hidden=32, embed=8)
 
 PRESETS = {
+    # the measured recipe (README): guided adaptation, 300 steps at the paper's rate
     "default": AdaptConfig(),
-    "ga": AdaptConfig(method="ga", lr=2e-5, lr_final=2e-6, steps=600),
+    # self-training: the search's programs round after round (measured: these runs lost the
+    # templates, network-alone exact 0.845 -> 0.27-0.32 within 150-600 steps at lr 3e-5..1e-4)
+    "self-training": AdaptConfig(method="mix", lr=3e-5, lr_final=1e-5, steps=900, eval_every=150),
     # for tests and smoke runs: a 16^3 grid, a tiny network, two steps, no search
     "tiny": AdaptConfig(model=_TINY, init="", steps=2, batch=4, eval_every=2, eval_count=4, ckpt_every=1, warmup=1,
                         rounds=2, refine=0, polish=0, retry=0, val_share=0.25),

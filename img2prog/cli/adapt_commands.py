@@ -31,8 +31,6 @@ def cmd_adapt(a) -> int:
     over = {k: v for k, v in {"method": a.method, "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
                               "rounds": a.rounds, "eval_every": a.eval_every,
                               "template_share": a.template_share}.items() if v is not None}
-    if a.method == "ga" and a.preset == "default" and a.lr is None:
-        over["lr"], over["lr_final"] = PRESETS["ga"].lr, PRESETS["ga"].lr_final  # the paper's rate
     for k in ("steps", "batch", "rounds", "eval_every"):
         if k in over and over[k] < 1:
             raise InputError(f"--{k.replace('_', '-')}: expected a count >= 1, got {over[k]}")
@@ -102,9 +100,9 @@ def add_parsers(sub) -> None:
                    help="files or folders of voxel shapes (.npz/.npy/.binvox/.mat)")
     p.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, config.json, log.jsonl)")
     p.add_argument("--method", choices=METHODS,
-                   help="ga: guided adaptation through the frozen neural executor; st / lest: self-training on "
-                        "(the shape / the program's execution, the searched program); mix: both (default)")
-    p.add_argument("--preset", default="default", help="default, ga or tiny")
+                   help="ga (default): guided adaptation through the frozen neural executor; st / lest: self-training "
+                        "on (the shape / the program's execution, the searched program); mix: both")
+    p.add_argument("--preset", default="default", help="default (ga), self-training (mix) or tiny")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--steps", type=int)
     p.add_argument("--batch", type=int)

@@ -122,7 +122,7 @@ def test_guided_adaptation_moves_the_generator_through_the_executor(tree, tmp_pa
     conf = load_checkpoint(init, kind="generator")["config"]
     from img2prog.models.generator import GeneratorConfig
 
-    cfg = replace(PRESETS["ga"], shapes=(str(tree["root"] / "model"),), batch=2, template_share=0.0,
+    cfg = replace(PRESETS["default"], shapes=(str(tree["root"] / "model"),), batch=2, template_share=0.0,
                   model=GeneratorConfig.from_dict(conf["model"] if "model" in conf else conf))
     task = _AdaptTask(cfg, torch.device("cpu"), tmp_path, log=lambda s: None)
     load_matching(task.model, init, kind="generator")
