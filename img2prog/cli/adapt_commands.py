@@ -43,10 +43,9 @@ def cmd_adapt(a) -> int:
             raise InputError(f"--executor {a.executor}: no such checkpoint")
         over["executor"] = str(a.executor)
     cfg = replace(cfg, shapes=tuple(str(s) for s in a.shapes), **over)
-    from img2prog.adaptation.shapes import adaptation_shapes
-
-    adaptation_shapes(cfg.shapes)  # bad sources fail here, before OUT is made
     import sys
+
+    # (bad sources fail while the task is built, before the loop makes OUT)
 
     res = adapt(cfg, a.out, resume=a.resume, device=_device(a.device), progress=not a.quiet,
                 log=lambda s: print(s, file=sys.stderr))  # stdout: the result's JSON alone
